@@ -1,0 +1,161 @@
+"""What a method says about each tag, and the estimates file (``antspin-estimates``).
+
+Every method returns `Estimates`: one `TagEstimate` per target (position or None, a
+covariance where the method has one, flags with reasons) holding one `SpinEstimate` per
+spin that saw the tag (bearing, distance, peak and the fitted curve the viewer draws).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .peaks import PeakFit
+
+FORMAT = "antspin-estimates"
+VERSION = 1
+
+#: Flags a method may raise, and what each means (the reason text adds the specifics).
+FLAGS = {
+    "not_read": "the tag was never read in any spin",
+    "too_few_reads": "too few reads to find a peak",
+    "no_peak": "no RSSI maximum inside the reads (the parabola opens upward or peaks outside)",
+    "fit_failed": "the peak fit could not be computed",
+    "reference_missing": "fewer than two usable reference tags in the spin",
+    "reference_degenerate": "the two references are at the same distance from the antenna",
+    "no_time_correction": "no reference peak to correct t_start (Eq. 9); nominal timing used",
+    "bearing_misses_plane": "the bearing ray never meets the tag's plane",
+    "distance_short": "the distance is shorter than the bearing's reach; nearest point used",
+    "needs_two_antennas": "3-D needs the tag seen from two antenna positions",
+    "rays_parallel": "the two bearings do not cross in front of both antennas",
+    "no_phase": "the capture has no phase for this tag",
+    "no_channel": "reads carry no carrier frequency, so phases cannot be paired",
+    "single_channel": "fewer than two carrier frequencies near the bearing",
+}
+
+
+@dataclass
+class SpinEstimate:
+    """One tag as seen in one spin."""
+
+    spin: str
+    bearing_rad: float | None = None
+    distance_m: float | None = None
+    peak_t_s: float | None = None
+    peak_rssi_dbm: float | None = None
+    fit: PeakFit | None = None
+    details: dict[str, Any] = field(default_factory=dict)  # method-specific numbers
+    flags: list[str] = field(default_factory=list)
+
+
+@dataclass
+class TagEstimate:
+    epc: str
+    role: str = "target"
+    position_m: np.ndarray | None = None
+    covariance_m2: np.ndarray | None = None
+    spins: dict[str, SpinEstimate] = field(default_factory=dict)
+    flags: list[str] = field(default_factory=list)
+    reasons: dict[str, str] = field(default_factory=dict)
+    truth_m: np.ndarray | None = None
+    plane: str | None = None
+
+    def flag(self, code: str, reason: str | None = None) -> None:
+        """Raise ``code`` (one of `FLAGS`) with a specific reason; the first reason is kept."""
+        assert code in FLAGS, code
+        if code not in self.flags:
+            self.flags.append(code)
+            self.reasons[code] = reason or FLAGS[code]
+
+    @property
+    def located(self) -> bool:
+        return self.position_m is not None
+
+    @property
+    def error_m(self) -> float | None:
+        if self.position_m is None or self.truth_m is None:
+            return None
+        return float(np.linalg.norm(self.position_m - self.truth_m))
+
+
+def _num(x: float | None, digits: int = 4) -> float | None:
+    return None if x is None or not math.isfinite(x) else round(float(x), digits)
+
+
+def _degrees(x: float | None) -> float | None:
+    return None if x is None else _num(math.degrees(x) % 360.0, 3)
+
+
+@dataclass
+class Estimates:
+    method: str
+    tags: list[TagEstimate]
+    references: list[TagEstimate] = field(default_factory=list)
+    options: dict[str, Any] = field(default_factory=dict)
+
+    def tag(self, epc: str) -> TagEstimate:
+        return next(t for t in self.tags if t.epc == epc)
+
+    def summary(self) -> dict[str, Any]:
+        located = [t for t in self.tags if t.located]
+        out: dict[str, Any] = {"located": len(located), "failed": len(self.tags) - len(located)}
+        errors = np.array([t.error_m for t in located if t.error_m is not None])
+        if errors.size:
+            out.update(mean_error_m=_num(errors.mean()), median_error_m=_num(np.median(errors)),
+                       p90_error_m=_num(np.percentile(errors, 90)), max_error_m=_num(errors.max()))
+        return out
+
+    def to_json(self) -> dict[str, Any]:
+        """The estimates document of the capture-format spec (extra keys are allowed)."""
+
+        def spin_doc(s: SpinEstimate) -> dict:
+            doc = {"bearing_deg": _degrees(s.bearing_rad), "distance_m": _num(s.distance_m),
+                   "peak_t": _num(s.peak_t_s), "peak_rssi_dbm": _num(s.peak_rssi_dbm, 3)}
+            if s.fit is not None and s.fit.coeffs is not None:
+                a, b, c = s.fit.coeffs
+                doc["fit"] = {"a": a, "b": b, "c": c, "t_ref": s.fit.t_ref_s,
+                              "window": [_num(s.fit.window_s[0]), _num(s.fit.window_s[1])],
+                              "reads": int(s.fit.kept.sum())}
+            doc.update({k: _num(v) if isinstance(v, float) else v for k, v in s.details.items()})
+            if s.flags:
+                doc["flags"] = list(s.flags)
+            return doc
+
+        def tag_doc(t: TagEstimate) -> dict:
+            doc: dict[str, Any] = {
+                "epc": t.epc,
+                "position": None if t.position_m is None else [_num(v) for v in t.position_m],
+                "spins": {k: spin_doc(s) for k, s in t.spins.items()},
+                "flags": list(t.flags),
+            }
+            if t.reasons:
+                doc["flag_reasons"] = dict(t.reasons)
+            if t.covariance_m2 is not None:
+                doc["covariance_m2"] = [[_num(v, 6) for v in row] for row in t.covariance_m2]
+            if t.error_m is not None:
+                doc["error_m"] = _num(t.error_m)
+            return doc
+
+        return {"format": FORMAT, "version": VERSION, "method": self.method,
+                "tags": [tag_doc(t) for t in self.tags],
+                "references": [tag_doc(t) for t in self.references],
+                "summary": self.summary(), "options": self.options}
+
+    def write_json(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_json(), indent=1) + "\n", encoding="utf-8")
+
+    def write_csv(self, path: str | Path) -> None:
+        """One row per target: position in metres, error, flags (';'-separated)."""
+        with open(path, "w", newline="", encoding="utf-8") as fh:
+            w = csv.writer(fh)
+            w.writerow(["epc", "x_m", "y_m", "z_m", "error_m", "spins", "flags"])
+            for t in self.tags:
+                p = [""] * 3 if t.position_m is None else [f"{v:.4f}" for v in t.position_m]
+                e = "" if t.error_m is None else f"{t.error_m:.4f}"
+                w.writerow([t.epc, *p, e, ";".join(t.spins), ";".join(t.flags)])

@@ -1,0 +1,75 @@
+"""The base class every localization method derives from, and what they share."""
+
+from __future__ import annotations
+
+import dataclasses
+from abc import ABC, abstractmethod
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ..capture import Capture
+from ..estimate import Estimates, TagEstimate
+from ..rotation import Rotation
+from ..scene import Antenna, Spin, Tag
+
+
+@dataclass
+class SpinView:
+    """One spin with what a method needs: its rotation, antenna, and each tag's reads."""
+
+    spin: Spin
+    rotation: Rotation
+    antenna: Antenna
+    reads: dict[str, np.ndarray]  # epc -> indices into capture.reads, in time order
+
+
+def spin_views(capture: Capture) -> Iterator[SpinView]:
+    """Each spin's reads grouped by tag, from one sort of the whole capture."""
+    reads = capture.reads
+    groups = reads.group_by_tag_antenna()
+    for spin in capture.scene.spins:
+        by_tag = {}
+        for (epc, antenna), idx in groups.items():
+            if antenna != spin.antenna:
+                continue
+            t = reads.t_s[idx]
+            lo, hi = np.searchsorted(t, [spin.t_start_s, spin.t_end_s], side="left")
+            hi = np.searchsorted(t, spin.t_end_s, side="right")
+            if hi > lo:
+                by_tag[epc] = idx[lo:hi]
+        yield SpinView(spin, capture.rotation(spin), capture.scene.antenna(spin.antenna), by_tag)
+
+
+def new_estimate(tag: Tag) -> TagEstimate:
+    return TagEstimate(epc=tag.epc, role=tag.role, truth_m=tag.position_m, plane=tag.plane)
+
+
+class Method(ABC):
+    """A localization method: options in, `Estimates` out.
+
+    Subclasses set ``name`` (the registry key), ``summary`` (one line) and ``reference``
+    (the paper), declare their options as a dataclass ``Options``, and implement `locate`.
+    """
+
+    name: ClassVar[str]
+    summary: ClassVar[str]
+    reference: ClassVar[str] = ""
+    Options: ClassVar[type]
+
+    def __init__(self, **options: Any):
+        fields = {f.name for f in dataclasses.fields(self.Options)}
+        unknown = set(options) - fields
+        if unknown:
+            raise ValueError(f"method {self.name!r} has no option(s) {sorted(unknown)}; "
+                             f"it takes {sorted(fields)}")
+        self.options = self.Options(**options)
+
+    @abstractmethod
+    def locate(self, capture: Capture) -> Estimates:
+        """Estimate every target tag of ``capture``."""
+
+    def options_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self.options)

@@ -1,0 +1,299 @@
+"""ANTspin: Shen, Zhang, Pang, Xu, Li, Xue, "ANTspin: Efficient Absolute Localization
+Method of RFID Tags via Spinning Antenna", Sensors 19(10):2194, 2019.
+
+Per tag and spin: §5.2 peak (`antspin.peaks.fit_peak`, Eq. 5–7); rotation angle Eq. 8
+corrected by the reference tags, Eq. 9 (`corrected_peak_time`); distance from two
+references, Eq. 11–14 (`antspin.pathloss`); then 2-D, Eq. 15 (`locate_2d`) for tags on a
+known plane, or 3-D from two antenna positions by one of §5.6's three ideas
+(`locate_3d`): ``aoa`` (1), ``sphere`` (2) or ``eq18`` (3, Eq. 16–18, the paper's default).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import geometry as geo
+from ..capture import Capture
+from ..estimate import Estimates, SpinEstimate, TagEstimate
+from ..pathloss import distance_from_references, path_loss_exponent
+from ..peaks import PeakParams, fit_peak
+from ..rotation import Rotation, wrap_pi
+from ..scene import Antenna, Plane, Scene, Tag
+from .base import Method, SpinView, new_estimate, spin_views
+
+
+def rotation_angle(t_tag_s: float, t_start_s: float, t_end_s: float,
+                   sweep_rad: float = 2 * math.pi) -> float:
+    """Eq. 8: phi = 2 pi (T_Tag - T_S) / (T_E - T_S), the angle turned at the peak
+    (``sweep_rad`` replaces 2 pi for a 180-degree spin)."""
+    return sweep_rad * (t_tag_s - t_start_s) / (t_end_s - t_start_s)
+
+
+def corrected_rotation_angle(t_tag_s: float, t_start_s: float, t_end_s: float, t_r1_s: float,
+                             t_r2_s: float, sweep_rad: float = 2 * math.pi) -> float:
+    """Eq. 9: phi = 2 pi [(T_Tag - T_S) + (T_R1 - T_R2)] / (T_E - T_S), with T_R1 the time
+    the antenna should face a reference tag (from its known position) and T_R2 the time
+    its RSSI peak was observed."""
+    return sweep_rad * ((t_tag_s - t_start_s) + (t_r1_s - t_r2_s)) / (t_end_s - t_start_s)
+
+
+def theoretical_peak_time(rotation: Rotation, antenna: Antenna, ref: Tag, observed_t_s: float
+                          ) -> float:
+    """T_R1 of Eq. 9: when the boresight points from the spin axis at the reference.
+
+    Of the times the antenna faces it, the one nearest the observed peak T_R2 (a 360-degree
+    spin faces every direction once; the reference's peak may sit across its start)."""
+    d = ref.position_m - antenna.position_m
+    azimuth = math.atan2(d[1], d[0])
+    observed = float(rotation.progress_rad(observed_t_s))
+    target = observed + float(wrap_pi(rotation.progress_of_azimuth(azimuth) - observed))
+    return float(rotation.time_at_progress(target))
+
+
+def corrected_peak_time(t_tag_s: float, offsets_s: list[float]) -> float:
+    """Eq. 9 in time: T_Tag + (T_R1 - T_R2), the offset averaged over the references
+    ("with two references use both"). Its rotation angle (Eq. 8 of this time) is Eq. 9."""
+    return t_tag_s + (float(np.mean(offsets_s)) if offsets_s else 0.0)
+
+
+def reference_distance(antenna: Antenna, ref: Tag) -> float:
+    """d_r of Eq. 11: from the antenna's phase centre (when facing the reference) to it."""
+    d = ref.position_m - antenna.position_m
+    centre = antenna.phase_centre_m(math.atan2(d[1], d[0]))
+    return float(np.linalg.norm(ref.position_m - centre))
+
+
+def choose_reference_pair(candidates: list[tuple[Tag, float]],
+                          pair: tuple[str, str] | None = None) -> tuple[int, int] | None:
+    """Which two references to use: ``pair`` by EPC if given, else the pair farthest apart
+    in log distance from the antenna (§6.4.4: diagonal corners, "the difference of data
+    between the two reference tags is the largest", give the smallest error)."""
+    if pair is not None:
+        idx = [i for i, (r, _) in enumerate(candidates) if r.epc in pair]
+        return (idx[0], idx[1]) if len(idx) == 2 else None
+    best, best_spread = None, 0.0
+    for i, j in itertools.combinations(range(len(candidates)), 2):
+        spread = abs(math.log(candidates[i][1] / candidates[j][1]))
+        if spread > best_spread:
+            best, best_spread = (i, j), spread
+    return best
+
+
+@dataclass(frozen=True)
+class PaperOptions:
+    """``peaks``: §5.2 options. ``correct_time``: apply Eq. 9. ``branch``: the tag is
+    'below' the antenna (the paper's deployment, §5.1) or 'above'. ``variant_3d``: §5.6
+    idea 'aoa' (1), 'sphere' (2) or 'eq18' (3). ``reference_pair``: two EPCs to use instead
+    of the automatic choice."""
+
+    peaks: PeakParams = field(default_factory=PeakParams)
+    correct_time: bool = True
+    branch: str = "below"
+    variant_3d: str = "eq18"
+    reference_pair: tuple[str, str] | None = None
+
+    def __post_init__(self):
+        if self.branch not in ("below", "above"):
+            raise ValueError(f"branch must be 'below' or 'above', not {self.branch!r}")
+        if self.variant_3d not in ("aoa", "sphere", "eq18"):
+            raise ValueError(f"variant_3d must be 'aoa', 'sphere' or 'eq18', not {self.variant_3d!r}")
+        if isinstance(self.peaks, dict):
+            object.__setattr__(self, "peaks", PeakParams(**self.peaks))
+
+
+@dataclass
+class _Peak:
+    """A tag's peak in one spin, before geometry."""
+
+    est: SpinEstimate
+    t_s: float | None  # observed T_Tag (None: no peak)
+
+
+class PaperMethod(Method):
+    name = "paper"
+    summary = "Shen et al. 2019 (ANTspin): RSSI peak + reference path loss; 3-D by Eq. 16-18"
+    reference = "Shen et al., Sensors 19(10):2194, 2019"
+    Options = PaperOptions
+
+    # -------------------------------------------------------------------- per spin
+
+    def _peaks(self, view: SpinView, capture: Capture) -> dict[str, _Peak]:
+        """§5.2 on every tag read in this spin."""
+        reads, out = capture.reads, {}
+        for epc, idx in view.reads.items():
+            fit = fit_peak(reads.t_s[idx], reads.rssi_dbm[idx], view.spin, self.options.peaks)
+            est = SpinEstimate(spin=view.spin.id, peak_t_s=fit.peak_t_s,
+                               peak_rssi_dbm=fit.peak_rssi_dbm, fit=fit)
+            if fit.flag:
+                est.flags.append(fit.flag)
+                est.details["reason"] = fit.reason
+            out[epc] = _Peak(est, fit.peak_t_s)
+        return out
+
+    def _observe(self, tag: TagEstimate, target: Tag, view: SpinView, peaks: dict[str, _Peak],
+                 scene: Scene) -> SpinEstimate | None:
+        """Bearing (Eq. 8–9) and distance (Eq. 11–14) of one target in one spin."""
+        mine = peaks.get(target.epc)
+        if mine is None:
+            return None
+        est, spin = mine.est, view.spin
+        tag.spins[spin.id] = est
+        if mine.t_s is None:
+            tag.flag(est.flags[0], f"spin {spin.id}: {est.details.get('reason')}")
+            return None
+        refs = [(r, peaks[r.epc]) for r in scene.references_for(target)
+                if r.epc in peaks and peaks[r.epc].t_s is not None]
+        t_tag = mine.t_s
+        if self.options.correct_time:
+            offsets = [theoretical_peak_time(view.rotation, view.antenna, r, p.t_s) - p.t_s
+                       for r, p in refs]
+            if offsets:
+                t_tag = corrected_peak_time(mine.t_s, offsets)
+                est.details["time_correction_s"] = float(np.mean(offsets))
+            else:
+                tag.flag("no_time_correction", f"spin {spin.id}: no reference peak")
+        est.bearing_rad = float(view.rotation.azimuth_rad(t_tag))
+        candidates = [(r, reference_distance(view.antenna, r)) for r, _ in refs]
+        pair = choose_reference_pair(candidates, self.options.reference_pair)
+        if pair is None:
+            tag.flag("reference_missing", f"spin {spin.id}: {len(refs)} usable reference peak(s)"
+                     f" among {[r.epc for r in scene.references_for(target)]}")
+            return est
+        (r1, d1), (r2, d2) = candidates[pair[0]], candidates[pair[1]]
+        p1, p2 = peaks[r1.epc].est.peak_rssi_dbm, peaks[r2.epc].est.peak_rssi_dbm
+        if abs(p1 - p2) < 1e-9 or abs(math.log(d1 / d2)) < 1e-6:
+            tag.flag("reference_degenerate", f"spin {spin.id}: references {r1.epc}, {r2.epc} "
+                     f"give equal peaks ({p1:.2f} dBm) or distances ({d1:.3f} m)")
+            return est
+        est.distance_m = float(distance_from_references(est.peak_rssi_dbm, p1, p2, d1, d2))
+        est.details.update(references=[r1.epc, r2.epc],
+                           path_loss_exponent=float(path_loss_exponent(p1, p2, d1, d2)))
+        return est
+
+    # -------------------------------------------------------------------- geometry
+
+    def locate_2d(self, tag: TagEstimate, plane: Plane, views: dict[str, SpinView]) -> None:
+        """Eq. 15 (generalised) from every spin with a bearing and a distance; mean."""
+        fixes = []
+        for sid, est in tag.spins.items():
+            if est.bearing_rad is None or est.distance_m is None:
+                continue
+            origin = views[sid].antenna.phase_centre_m(est.bearing_rad)
+            fix = geo.locate_on_plane(origin, est.bearing_rad, est.distance_m, plane,
+                                      self.options.branch)
+            est.details["theta_deg"] = math.degrees(fix.theta_rad)
+            if fix.position_m is None:
+                tag.flag("bearing_misses_plane", f"spin {sid}: {fix.reason}")
+                continue
+            if fix.short:
+                tag.flag("distance_short", f"spin {sid}: {fix.reason}")
+            fixes.append(fix.position_m)
+        if fixes:
+            tag.position_m = np.mean(fixes, axis=0)
+
+    def locate_3d(self, tag: TagEstimate, views: dict[str, SpinView]) -> None:
+        """§5.6 from the two antenna positions that saw the tag best (highest peak)."""
+        best: dict[str, SpinEstimate] = {}
+        for sid, est in tag.spins.items():
+            if est.bearing_rad is None or est.distance_m is None:
+                continue
+            ant = views[sid].antenna.id
+            if ant not in best or est.peak_rssi_dbm > best[ant].peak_rssi_dbm:
+                best[ant] = est
+        if len(best) < 2:
+            tag.flag("needs_two_antennas", f"usable spins from {len(best)} antenna position(s)")
+            return
+        ea, eb = sorted(best.values(), key=lambda e: -e.peak_rssi_dbm)[:2]
+        ant_a, ant_b = views[ea.spin].antenna, views[eb.spin].antenna
+        pa, pb = ant_a.phase_centre_m(ea.bearing_rad), ant_b.phase_centre_m(eb.bearing_rad)
+        variant, branch = self.options.variant_3d, self.options.branch
+        if variant == "aoa":  # idea 1: bearings cross in x-y; distances give z
+            xy = geo.intersect_bearings(pa, ea.bearing_rad, pb, eb.bearing_rad)
+            if xy is None:
+                tag.flag("rays_parallel", f"spins {ea.spin}, {eb.spin}")
+                return
+            zs = [geo.height_from_distance(xy, p, e.distance_m, branch) for p, e in
+                  ((pa, ea), (pb, eb))]
+            if any(short for _, short in zs):
+                tag.flag("distance_short", "a distance is shorter than the horizontal reach")
+            tag.position_m = np.array([xy[0], xy[1], np.mean([z for z, _ in zs])])
+            return
+        frame = geo.PairFrame.between(pa, pb)
+        y_loop, r_loop = geo.sphere_loop(ea.distance_m, eb.distance_m, frame.baseline_m)
+        if variant == "sphere":  # idea 2: the spheres' loop is a plane; then 2-D per antenna
+            loop = Plane("loop", frame.to_world(0.0, y_loop, 0.0), frame.y_axis)
+            fixes = [geo.locate_on_plane(p, e.bearing_rad, e.distance_m, loop, branch)
+                     for p, e in ((pa, ea), (pb, eb))]
+            good = [f.position_m for f in fixes if f.position_m is not None]
+            if not good:
+                tag.flag("bearing_misses_plane", fixes[0].reason)
+                return
+            if any(f.short for f in fixes):
+                tag.flag("distance_short", "a distance is shorter than the reach to the loop")
+            tag.position_m = np.mean(good, axis=0)
+            return
+        # idea 3, Eq. 16-18: y from the loop, x from both bearings, z back from the loop
+        a1 = frame.angle_from_baseline(ea.bearing_rad, at_b=False)
+        a2 = frame.angle_from_baseline(eb.bearing_rad, at_b=True)
+        x = geo.eq18_x(ea.distance_m, eb.distance_m, r_loop, a1, a2)
+        dz, short = geo.z_on_loop(x, r_loop, branch)
+        if short:
+            tag.flag("distance_short", f"Eq. 18 gives |x| = {abs(x):.3f} m beyond the loop's "
+                     f"radius {r_loop:.3f} m; z set to the antenna height")
+        tag.position_m = frame.to_world(x, y_loop, dz)
+
+    # -------------------------------------------------------------------- all tags
+
+    def locate(self, capture: Capture) -> Estimates:
+        scene = capture.scene
+        views = {v.spin.id: v for v in spin_views(capture)}
+        peaks = {sid: self._peaks(v, capture) for sid, v in views.items()}
+        tags = []
+        for target in scene.targets:
+            tag = new_estimate(target)
+            for sid, view in views.items():
+                self._observe(tag, target, view, peaks[sid], scene)
+            if not tag.spins:
+                tag.flag("not_read", "no reads in any spin")
+            elif target.plane is not None:
+                self.locate_2d(tag, scene.plane(target.plane), views)
+            else:
+                self.locate_3d(tag, views)
+            tags.append(tag)
+        references = []
+        for ref in scene.references:
+            est = new_estimate(ref)
+            for sid, view in views.items():
+                if ref.epc in peaks[sid]:
+                    p = peaks[sid][ref.epc].est
+                    if p.peak_t_s is not None:
+                        p.bearing_rad = float(view.rotation.azimuth_rad(p.peak_t_s))
+                        p.distance_m = reference_distance(view.antenna, ref)
+                    est.spins[sid] = p
+            references.append(est)
+        return Estimates(self.name, tags, references, self.options_dict())
+
+
+class PaperAoA3D(PaperMethod):
+    name = "paper-3d-aoa"
+    summary = "ANTspin with §5.6 idea 1: bearings cross in x-y, distance gives z"
+
+    def __init__(self, **options):
+        super().__init__(**{"variant_3d": "aoa", **options})
+
+
+class PaperSphere3D(PaperMethod):
+    name = "paper-3d-sphere"
+    summary = "ANTspin with §5.6 idea 2: two distance spheres meet in a loop, then 2-D"
+
+    def __init__(self, **options):
+        super().__init__(**{"variant_3d": "sphere", **options})
+
+
+__all__ = ["PaperAoA3D", "PaperMethod", "PaperOptions", "PaperSphere3D", "choose_reference_pair",
+           "corrected_peak_time", "corrected_rotation_angle", "reference_distance",
+           "rotation_angle", "theoretical_peak_time"]

@@ -1,0 +1,179 @@
+"""Wang, Wang, Guan, "An Indoor Localization System Based On Backscatter RFID Tag"
+(rotating reader, AoA + PoA).
+
+Bearing (§II): the interrogation zone's entry and exit angles give theta_e =
+(theta_in + theta_out)/2 (`zone_bearing`); the direction of maximum RSS within
+theta_e ± 15 deg refines it to theta_max (`max_rss_bearing`). Range (§III-C/D): the phase
+difference of two carrier frequencies, Eq. 10–13 (`dual_frequency_range`), read while
+the antenna faces the tag. Position: bearing + range in the antenna's horizontal plane
+(the paper's reader and tags share one height), or on the tag's plane when it has one.
+The method uses no reference tags, so it applies no Eq. 9 time correction.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import geometry as geo
+from ..capture import Capture
+from ..estimate import Estimates, SpinEstimate
+from ..peaks import PeakParams, main_block, unwrap_full_turn
+from .base import Method, new_estimate, spin_views
+
+SPEED_OF_LIGHT_M_S = 299_792_458.0
+
+
+def zone_bearing(theta_in_rad: float, theta_out_rad: float) -> float:
+    """§II: theta_e = (theta_in + theta_out) / 2, the middle of the interrogation zone."""
+    return 0.5 * (theta_in_rad + theta_out_rad)
+
+
+def max_rss_bearing(theta_rad: np.ndarray, rssi_dbm: np.ndarray, theta_e_rad: float,
+                    half_width_rad: float = math.radians(15.0)) -> float | None:
+    """§II: theta_max, the direction of the maximum RSS among reads within theta_e ± 15 deg.
+
+    RSS comes in 0.5 dB steps; reads tied at the maximum are averaged."""
+    near = np.abs(theta_rad - theta_e_rad) <= half_width_rad
+    if not near.any():
+        return None
+    top = near & (rssi_dbm == rssi_dbm[near].max())
+    return float(np.mean(theta_rad[top]))
+
+
+def phase_range(delta_phase_rad: float, frequency_hz: float) -> float:
+    """Eq. 10: R = delta_phi c / (4 pi f0), unambiguous only below lambda / 2."""
+    return delta_phase_rad * SPEED_OF_LIGHT_M_S / (4.0 * math.pi * frequency_hz)
+
+
+def dual_frequency_range(phase0_rad: float, phase1_rad: float, f0_hz: float, f1_hz: float
+                         ) -> float:
+    """Eq. 11–13: with Delta phi_00 = 2 pi f0 2R/c and Delta phi_10 = 2 pi f1 2R/c, the
+    difference 2 pi (f1 - f0) 2R/c gives R = Delta phi c / (4 pi Delta f), unambiguous up
+    to c / (2 Delta f). Phases as the reader reports them (Shen Eq. 2 convention: the
+    phase grows with distance and frequency); the difference is wrapped into [0, 2 pi)."""
+    delta = (phase1_rad - phase0_rad) % (2 * math.pi)
+    return delta * SPEED_OF_LIGHT_M_S / (4.0 * math.pi * (f1_hz - f0_hz))
+
+
+def circular_mean(phase_rad: np.ndarray) -> float:
+    return float(np.angle(np.mean(np.exp(1j * phase_rad))) % (2 * math.pi))
+
+
+def choose_frequency_pair(channels_mhz: np.ndarray, max_range_m: float
+                          ) -> tuple[float, float] | None:
+    """The two carriers with the widest spacing whose unambiguous range c / (2 Delta f)
+    still covers ``max_range_m`` (§III-D: "Delta f can be adapted according to our
+    demand"; a wider spacing turns a phase error into a smaller range error)."""
+    f = np.unique(channels_mhz)
+    if f.size < 2:
+        return None
+    max_df_mhz = SPEED_OF_LIGHT_M_S / (2.0 * max_range_m) / 1e6
+    df = f[None, :] - f[:, None]
+    df[(df <= 0) | (df > max_df_mhz + 1e-9)] = -1
+    i, j = np.unravel_index(int(np.argmax(df)), df.shape)
+    return (float(f[i]), float(f[j])) if df[i, j] > 0 else None
+
+
+@dataclass(frozen=True)
+class WangOptions:
+    """``zone_half_width_deg``: the ±15 deg search around theta_e (§II). ``facing_deg``:
+    reads within this of theta_max count as 'facing the tag' for the phase. ``max_range_m``:
+    the unambiguous range the frequency pair must cover (6 m, the stable read range of a
+    passive tag, Shen §6.5). ``gap_deg``/``min_reads``: how the zone's reads are kept
+    together (as `PeakParams`)."""
+
+    zone_half_width_deg: float = 15.0
+    facing_deg: float = 10.0
+    max_range_m: float = 6.0
+    peaks: PeakParams = field(default_factory=PeakParams)
+    branch: str = "below"
+
+
+class WangMethod(Method):
+    name = "wang"
+    summary = "Wang et al.: interrogation-zone + max-RSS bearing, dual-frequency phase range"
+    reference = "Wang, Wang, Guan, An Indoor Localization System Based On Backscatter RFID Tag"
+    Options = WangOptions
+
+    def locate(self, capture: Capture) -> Estimates:
+        o, reads, scene = self.options, capture.reads, capture.scene
+        views = list(spin_views(capture))
+        tags = []
+        for target in scene.targets:
+            tag = new_estimate(target)
+            fixes = []
+            for view in views:
+                idx = view.reads.get(target.epc)
+                if idx is None:
+                    continue
+                spin = view.spin
+                est = SpinEstimate(spin=spin.id)
+                tag.spins[spin.id] = est
+                if idx.size < o.peaks.min_reads:
+                    tag.flag("too_few_reads", f"spin {spin.id}: {idx.size} reads")
+                    continue
+                t_u, _ = unwrap_full_turn(reads.t_s[idx], spin)
+                order = np.argsort(t_u, kind="stable")
+                idx, t_u = idx[order], t_u[order]
+                block = main_block(t_u, o.peaks.gap_deg / math.degrees(spin.rate_rad_s))
+                # Progress at the unwrapped times: reads moved one turn continue past the sweep.
+                moved = t_u > spin.t_end_s
+                theta = np.asarray(view.rotation.progress_rad(
+                    np.where(moved, t_u - spin.duration_s, t_u)), dtype=float)
+                theta = np.where(moved, theta + spin.sweep_rad, theta)
+                tb, rb = theta[block], reads.rssi_dbm[idx][block]
+                theta_e = zone_bearing(float(tb[0]), float(tb[-1]))
+                theta_max = max_rss_bearing(tb, rb, theta_e, math.radians(o.zone_half_width_deg))
+                if theta_max is None:
+                    tag.flag("no_peak", f"spin {spin.id}: no reads within ±"
+                             f"{o.zone_half_width_deg} deg of the zone's middle")
+                    continue
+                start = view.rotation.start_azimuth_rad
+                est.bearing_rad = start + spin.direction * theta_max
+                est.peak_rssi_dbm = float(rb.max())
+                est.peak_t_s = float(view.rotation.time_at_progress(theta_max % (2 * math.pi)))
+                est.details.update(theta_in_deg=math.degrees(start + spin.direction * tb[0]),
+                                   theta_out_deg=math.degrees(start + spin.direction * tb[-1]),
+                                   theta_e_deg=math.degrees(start + spin.direction * theta_e))
+                # Range from the reads facing the tag.
+                facing = block & (np.abs(theta - theta_max) <= math.radians(o.facing_deg))
+                phase = reads.phase_rad[idx][facing]
+                chan = reads.channel_mhz[idx][facing]
+                if np.all(np.isnan(phase)):
+                    tag.flag("no_phase", f"spin {spin.id}: the reads carry no phase")
+                    continue
+                if np.all(np.isnan(chan)):
+                    tag.flag("no_channel", f"spin {spin.id}: the reads carry no channel_mhz")
+                    continue
+                ok = ~np.isnan(phase) & ~np.isnan(chan)
+                pair = choose_frequency_pair(chan[ok], o.max_range_m)
+                if pair is None:
+                    tag.flag("single_channel", f"spin {spin.id}: carriers "
+                             f"{sorted(set(np.round(chan[ok], 3)))} MHz within ±{o.facing_deg} deg")
+                    continue
+                f0, f1 = pair
+                ph0 = circular_mean(phase[ok][chan[ok] == f0])
+                ph1 = circular_mean(phase[ok][chan[ok] == f1])
+                est.distance_m = dual_frequency_range(ph0, ph1, f0 * 1e6, f1 * 1e6)
+                est.details.update(f0_mhz=f0, f1_mhz=f1, phase0_rad=ph0, phase1_rad=ph1)
+                origin = view.antenna.phase_centre_m(est.bearing_rad)
+                if target.plane is not None:
+                    fix = geo.locate_on_plane(origin, est.bearing_rad, est.distance_m,
+                                              scene.plane(target.plane), o.branch)
+                    if fix.position_m is None:
+                        tag.flag("bearing_misses_plane", f"spin {spin.id}: {fix.reason}")
+                        continue
+                    if fix.short:
+                        tag.flag("distance_short", f"spin {spin.id}: {fix.reason}")
+                    fixes.append(fix.position_m)
+                else:
+                    fixes.append(origin + est.distance_m * geo.horizontal(est.bearing_rad))
+            if not tag.spins:
+                tag.flag("not_read", "no reads in any spin")
+            if fixes:
+                tag.position_m = np.mean(fixes, axis=0)
+            tags.append(tag)
+        return Estimates(self.name, tags, [], self.options_dict())

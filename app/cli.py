@@ -1,0 +1,120 @@
+"""The ``antspin`` command line.
+
+    antspin locate CAPTURE [--method NAME] [--json FILE|-] [--csv FILE]
+    antspin methods
+
+Exit status: 0 when the capture was read (even if some tags could not be located),
+2 with a one-line error when it could not be read or the arguments are wrong.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from antspin import __version__
+from antspin.capture import CaptureError, read_capture
+from antspin.estimate import Estimates
+from antspin.methods import METHODS, get_method
+
+
+def _cm(x: float | None) -> str:
+    return "" if x is None or not math.isfinite(x) else f"{100 * x:.1f}"
+
+
+def format_table(est: Estimates) -> str:
+    """A readable table: one row per target tag, positions and errors in centimetres."""
+    header = ["EPC", "plane", "x cm", "y cm", "z cm", "bearing deg", "dist cm", "err cm", "flags"]
+    rows = []
+    for t in est.tags:
+        pos = t.position_m if t.position_m is not None else [None] * 3
+        bearings = " ".join(f"{s.spin}:{math.degrees(s.bearing_rad) % 360:.1f}"
+                            for s in t.spins.values() if s.bearing_rad is not None)
+        dists = " ".join(_cm(s.distance_m) for s in t.spins.values() if s.distance_m is not None)
+        rows.append([t.epc, t.plane or "-", *(_cm(v) for v in pos), bearings, dists,
+                     _cm(t.error_m), ",".join(t.flags)])
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h)
+              for i, h in enumerate(header)]
+    numeric = {2, 3, 4, 6, 7}
+
+    def line(cells):
+        return "  ".join(c.rjust(w) if i in numeric else c.ljust(w)
+                         for i, (c, w) in enumerate(zip(cells, widths, strict=True))).rstrip()
+
+    out = [line(header), line(["-" * w for w in widths])] + [line(r) for r in rows]
+    s = est.summary()
+    foot = f"{s['located']} located, {s['failed']} not located"
+    if "mean_error_m" in s:
+        foot += (f"; error mean {_cm(s['mean_error_m'])} cm, median {_cm(s['median_error_m'])} cm,"
+                 f" p90 {_cm(s['p90_error_m'])} cm, max {_cm(s['max_error_m'])} cm")
+    out += ["", foot]
+    failed = [t for t in est.tags if not t.located]
+    for t in failed:
+        out.append(f"  {t.epc}: " + "; ".join(t.reasons[f] for f in t.flags))
+    return "\n".join(out)
+
+
+def cmd_locate(args: argparse.Namespace) -> int:
+    capture = read_capture(args.capture)
+    for w in capture.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    est = get_method(args.method).locate(capture)
+    doc = est.to_json()
+    if args.json == "-":
+        json.dump(doc, sys.stdout, indent=1)
+        sys.stdout.write("\n")
+    else:
+        print(f"{capture.path}: {len(capture.reads)} reads, {len(capture.scene.spins)} spin(s), "
+              f"method {est.method}\n")
+        print(format_table(est))
+        if args.json:
+            est.write_json(args.json)
+            print(f"\nestimates written to {args.json}")
+    if args.csv:
+        est.write_csv(args.csv)
+        print(f"estimates written to {args.csv}", file=sys.stderr if args.json == "-" else sys.stdout)
+    return 0
+
+
+def cmd_methods(args: argparse.Namespace) -> int:
+    for name, cls in METHODS.items():
+        print(f"{name:18s} {cls.summary}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="antspin", description="Locate UHF RFID tags with one "
+                                "spinning reader antenna.")
+    p.add_argument("--version", action="version", version=f"antspin {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    loc = sub.add_parser("locate", help="locate the tags of a capture")
+    loc.add_argument("capture", type=Path, help="capture folder (capture.json + reads.csv)")
+    loc.add_argument("--method", default="paper", choices=list(METHODS),
+                     help="localization method (default: paper)")
+    loc.add_argument("--json", metavar="FILE|-", help="write estimates JSON (- for stdout)")
+    loc.add_argument("--csv", metavar="FILE", help="write estimates CSV")
+    loc.set_defaults(func=cmd_locate)
+
+    met = sub.add_parser("methods", help="list the localization methods")
+    met.set_defaults(func=cmd_methods)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except CaptureError as e:
+        print(f"antspin: error: {e}", file=sys.stderr)
+        return 2
+    except (OSError, ValueError) as e:
+        print(f"antspin: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
