@@ -318,7 +318,35 @@ def scene_to_json(scene: Scene) -> dict:
 # ---------------------------------------------------------------------------- reading
 
 
-def _csv_table(file: Path, header: tuple[str, ...], numeric: tuple[str, ...]) -> pd.DataFrame:
+def _check_field_counts(file: Path, n_fields: int) -> int | None:
+    """Every line must have the header's number of fields (pandas would pad short rows).
+
+    Vectorised over the bytes: commas counted between newlines. A last line with too
+    few fields and no newline is what a crash mid-write leaves: it is dropped (the
+    caller warns), so a capture cut short stays readable. Returns the number of data
+    rows to read when the last line is dropped, else None.
+    """
+    data = np.fromfile(file, dtype=np.uint8)
+    newlines = np.flatnonzero(data == 10)
+    unterminated = bool(data.size) and data[-1] != 10
+    ends = np.append(newlines, data.size) if unterminated else newlines
+    commas = np.cumsum(data == 44)
+    per_line = np.diff(np.concatenate([[0], commas[np.maximum(ends - 1, 0)]]))
+    blank = np.diff(np.concatenate([[-1], ends])) <= 1  # empty lines
+    bad = np.flatnonzero((per_line != n_fields - 1) & ~blank)
+    if unterminated and bad.size and bad[-1] == ends.size - 1 and per_line[-1] < n_fields - 1:
+        bad = bad[:-1]
+        if not bad.size:
+            return ends.size - 2  # data rows before the truncated line
+    if bad.size:
+        k = int(bad[0])
+        raise CaptureError(file, f"expected {n_fields} fields, found {per_line[k] + 1}",
+                           line=k + 1)
+    return None
+
+
+def _csv_table(file: Path, header: tuple[str, ...], numeric: tuple[str, ...],
+               warnings: list[str]) -> pd.DataFrame:
     """Parse a CSV whose first line names the columns; numeric columns become float64.
 
     A fast path parses numbers in C; if any field is not a number, a slow path finds the
@@ -336,18 +364,21 @@ def _csv_table(file: Path, header: tuple[str, ...], numeric: tuple[str, ...]) ->
         if name not in columns:
             raise CaptureError(file, f"missing column '{name}' (header: {first!r})", line=1,
                                field=name)
+    nrows = _check_field_counts(file, len(columns))
+    if nrows is not None:
+        warnings.append(f"{file}: the last line is incomplete (cut short mid-write); ignored")
     text_cols = [c for c in columns if c not in numeric]
-    kwargs = dict(skip_blank_lines=False, keep_default_na=False, na_values=[""],
-                  dtype={c: str for c in text_cols}, engine="c")
+    kwargs = dict(skip_blank_lines=False, keep_default_na=False, na_values=[""], engine="c",
+                  nrows=nrows)
     try:
-        df = pd.read_csv(file, dtype={**{c: str for c in text_cols}, **{c: "float64" for c in numeric}},
-                         **{k: v for k, v in kwargs.items() if k != "dtype"})
+        df = pd.read_csv(file, dtype={**{c: str for c in text_cols},
+                                      **{c: "float64" for c in numeric}}, **kwargs)
     except pd.errors.ParserError as e:
         m = re.search(r"line (\d+)", str(e))
         raise CaptureError(file, f"wrong number of fields ({e})".replace("\n", " "),
                            line=int(m.group(1)) if m else None) from None
     except (ValueError, TypeError):
-        df = pd.read_csv(file, dtype=str, **{k: v for k, v in kwargs.items() if k != "dtype"})
+        df = pd.read_csv(file, dtype=str, **kwargs)
         for name in numeric:
             raw = df[name]
             num = pd.to_numeric(raw, errors="coerce")
@@ -398,7 +429,8 @@ def _codes(file: Path, df: pd.DataFrame, name: str, known: tuple[str, ...] | Non
 def _read_reads(file: Path, scene: Scene, warnings: list[str]) -> Reads:
     if not file.exists():
         raise CaptureError(file, "file not found (every capture needs reads.csv)")
-    df = _csv_table(file, READS_HEADER, ("t", "rssi_dbm", "phase_rad", "doppler_hz", "channel_mhz"))
+    df = _csv_table(file, READS_HEADER, ("t", "rssi_dbm", "phase_rad", "doppler_hz", "channel_mhz"),
+                    warnings)
     extra = [c for c in df.columns if c not in READS_HEADER]
     if extra:
         warnings.append(f"{file}: ignoring unknown columns {extra}")
@@ -438,10 +470,11 @@ def _read_reads(file: Path, scene: Scene, warnings: list[str]) -> Reads:
                  channel[order], antenna_table, epcs)
 
 
-def _read_motion(file: Path, scene: Scene) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def _read_motion(file: Path, scene: Scene, warnings: list[str]
+                 ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     if not file.exists():
         return {}
-    df = _csv_table(file, MOTION_HEADER, ("t", "azimuth_deg"))
+    df = _csv_table(file, MOTION_HEADER, ("t", "azimuth_deg"), warnings)
     t = _require(file, df, "t", "time").astype(float)
     az = _require(file, df, "azimuth_deg", "azimuth").astype(float)
     antenna, table = _codes(file, df, "antenna", tuple(a.id for a in scene.antennas), "antenna id")
@@ -493,7 +526,7 @@ def read_capture(path: str | Path) -> Capture:
     if stray:
         warnings.append(f"{folder / 'reads.csv'}: {len(stray)} EPCs not in capture.json tags "
                         f"ignored ({', '.join(stray[:3])}{', ...' if len(stray) > 3 else ''})")
-    motion = _read_motion(folder / "motion.csv", scene)
+    motion = _read_motion(folder / "motion.csv", scene, warnings)
     return Capture(scene=scene, reads=reads, motion=motion, path=folder, warnings=warnings)
 
 

@@ -1,0 +1,67 @@
+"""The command line as a user runs it: table, JSON, CSV, exit codes."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+import synthetic as S
+
+from antspin.capture import write_capture
+from app.cli import main
+
+
+@pytest.fixture(scope="module")
+def cap(tmp_path_factory):
+    return write_capture(tmp_path_factory.mktemp("cli") / "cap", S.capture(S.scene_2d(side_tags=True)))
+
+
+def test_locate_prints_table_and_writes_json_and_csv(cap, tmp_path, capsys):
+    assert main(["locate", str(cap), "--json", str(tmp_path / "e.json"), "--csv",
+                 str(tmp_path / "e.csv")]) == 0
+    out = capsys.readouterr().out
+    assert "EPC" in out and "err cm" in out and "27 located, 0 not located" in out
+    doc = json.loads((tmp_path / "e.json").read_text())
+    assert doc["format"] == "antspin-estimates" and doc["version"] == 1 and doc["method"] == "paper"
+    targets = [t.epc for t in S.scene_2d(side_tags=True).targets]
+    epcs = [t["epc"] for t in doc["tags"]]
+    assert sorted(epcs) == sorted(targets) and len(set(epcs)) == len(epcs)
+    t0 = doc["tags"][0]
+    assert set(t0["spins"]["A1"]) >= {"bearing_deg", "distance_m", "peak_t"}
+    assert t0["error_m"] < 0.01 and doc["summary"]["mean_error_m"] < 0.01
+    rows = list(csv.DictReader(open(tmp_path / "e.csv")))
+    assert len(rows) == len(targets) and float(rows[0]["error_m"]) < 0.01
+
+
+def test_locate_json_to_stdout_is_pure_json(cap):
+    out = subprocess.run([sys.executable, "-m", "app.cli", "locate", str(cap), "--json", "-",
+                          "--method", "wang"], capture_output=True, text=True, check=True).stdout
+    doc = json.loads(out)
+    assert doc["method"] == "wang" and len(doc["tags"]) == 27
+
+
+def test_bad_capture_exits_2_with_one_line(cap, tmp_path):
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "capture.json").write_text((cap / "capture.json").read_text())
+    (bad / "reads.csv").write_text("t,antenna,epc,rssi_dbm,phase_rad,doppler_hz,channel_mhz\n"
+                                   "10,A,E28011606000020000000002,loud,,,\n")
+    r = subprocess.run([sys.executable, "-m", "app.cli", "locate", str(bad)], capture_output=True,
+                       text=True)
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.strip().count("\n") == 0
+    assert "reads.csv line 2, field rssi_dbm: 'loud' is not a number" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_unknown_method_exits_2(cap, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["locate", str(cap), "--method", "magic"])
+    assert e.value.code == 2
+
+
+def test_methods_lists_registry(capsys):
+    assert main(["methods"]) == 0
+    out = capsys.readouterr().out
+    assert "paper-3d-sphere" in out and "wang" in out
