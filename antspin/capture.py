@@ -330,8 +330,8 @@ def _check_field_counts(file: Path, n_fields: int) -> int | None:
     newlines = np.flatnonzero(data == 10)
     unterminated = bool(data.size) and data[-1] != 10
     ends = np.append(newlines, data.size) if unterminated else newlines
-    commas = np.cumsum(data == 44)
-    per_line = np.diff(np.concatenate([[0], commas[np.maximum(ends - 1, 0)]]))
+    commas = np.flatnonzero(data == 44)
+    per_line = np.diff(np.concatenate([[0], np.searchsorted(commas, ends)]))
     blank = np.diff(np.concatenate([[-1], ends])) <= 1  # empty lines
     bad = np.flatnonzero((per_line != n_fields - 1) & ~blank)
     if unterminated and bad.size and bad[-1] == ends.size - 1 and per_line[-1] < n_fields - 1:

@@ -1,0 +1,114 @@
+"""Benchmarks: ``make bench`` (``python -m app.bench``).
+
+Throughput: load and locate a 1,000-tag x 500-read capture (reads/s per method).
+The figures are printed as Markdown and kept in ``reports/bench-throughput.md``; the
+README quotes them with the machine they were measured on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from antspin.capture import Capture, read_capture, write_capture
+from antspin.methods import METHODS, get_method
+from antspin.reads import Reads
+from antspin.scene import Antenna, Plane, Scene, Spin, Tag
+
+REPORTS = Path(__file__).resolve().parent.parent / "reports"
+
+
+def throughput_capture(n_tags: int = 1000, reads_per_tag: int = 500, seed: int = 0) -> Capture:
+    """A large capture for timing only: tags on two shelf faces, each read ``reads_per_tag``
+    times across its lobe (cos^q pattern, 1 dB noise, 0.5 dB steps, 50 hopping channels).
+    Its accuracy means nothing; the physics lives in ``antspin.sim``."""
+    rng = np.random.default_rng(seed)
+    planes = [Plane("front", np.array([0, 0.75, 0]), np.array([0, -1.0, 0])),
+              Plane("back", np.array([0, -0.75, 0]), np.array([0, 1.0, 0]))]
+    tags = []
+    for k, (plane, y) in enumerate((("front", 0.75), ("back", -0.75))):
+        tags += [Tag(f"AA{2 * k:022X}", "reference", np.array([-0.7, y, 1.0]), plane),
+                 Tag(f"AA{2 * k + 1:022X}", "reference", np.array([0.7, y, 0.1]), plane)]
+    for i in range(n_tags):
+        plane, y = planes[i % 2].id, (0.75 if i % 2 == 0 else -0.75)
+        tags.append(Tag(f"E2{i:022X}", "target",
+                        np.array([rng.uniform(-0.7, 0.7), y, rng.uniform(0.1, 0.9)]), plane))
+    antenna = Antenna("A", np.array([0.0, 0.0, 1.3]))
+    spin = Spin("A1", "A", 0.0, 120.0, 0.0, 2 * math.pi)
+    scene = Scene([antenna], [spin], tags, planes)
+
+    q = math.log(0.5) / math.log(math.cos(math.radians(35)))
+    pos = np.array([t.position_m for t in tags]) - antenna.position_m
+    az = np.arctan2(pos[:, 1], pos[:, 0])
+    d = np.linalg.norm(pos, axis=1)
+    off = rng.uniform(-math.radians(60), math.radians(60), (len(tags), reads_per_tag))
+    t = ((az[:, None] + off) % (2 * math.pi)) / spin.rate_rad_s
+    rssi = (-25 - 40 * np.log10(d)[:, None] + 20 * q * np.log10(np.cos(off))
+            + rng.normal(0, 1.0, off.shape))
+    chan = 902.75 + 0.5 * rng.integers(0, 50, off.shape)
+    phase = (4 * math.pi * chan * 1e6 * d[:, None] / 299_792_458.0) % (2 * math.pi)
+    order = np.argsort(t.ravel(), kind="stable")
+    epc = np.repeat(np.arange(len(tags), dtype=np.int32), reads_per_tag)
+    reads = Reads(t.ravel()[order], np.zeros(order.size, dtype=np.int32), epc[order],
+                  (np.round(rssi * 2) / 2).ravel()[order], phase.ravel()[order],
+                  np.full(order.size, np.nan), chan.ravel()[order], ("A",),
+                  tuple(tg.epc for tg in tags))
+    return Capture(scene, reads)
+
+
+def _best_of(fn, repeat: int) -> float:
+    best = math.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def machine() -> str:
+    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python " \
+           f"{platform.python_version()}, numpy {np.__version__}"
+
+
+def bench_throughput(repeat: int = 3) -> str:
+    cap = throughput_capture()
+    n = len(cap.reads)
+    lines = [f"### Throughput: {len(cap.scene.targets)} tags x 500 reads = {n:,} reads",
+             "", f"Machine: {machine()}. Best of {repeat}.", "",
+             "| step | seconds | reads/s |", "|---|---:|---:|"]
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / "cap"
+        dt = _best_of(lambda: write_capture(folder, cap), 1)
+        lines.append(f"| write capture | {dt:.3f} | {n / dt:,.0f} |")
+        dt = _best_of(lambda: read_capture(folder), repeat)
+        lines.append(f"| load capture | {dt:.3f} | {n / dt:,.0f} |")
+        loaded = read_capture(folder)
+    for name in METHODS:
+        method = get_method(name)
+        dt = _best_of(lambda m=method: m.locate(loaded), repeat)
+        lines.append(f"| locate `{name}` | {dt:.3f} | {n / dt:,.0f} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m app.bench", description=__doc__)
+    p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--out", type=Path, default=REPORTS / "bench-throughput.md")
+    args = p.parse_args(argv)
+    text = bench_throughput(args.repeat)
+    print(text)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(text + "\n", encoding="utf-8")
+    print(f"\nwritten to {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
