@@ -95,3 +95,23 @@ class Reads:
             k = int(sorted_key[s])
             groups[(self.epcs[k // n_ant], self.antenna_ids[k % n_ant])] = order[s:e]
         return groups
+
+
+def concat_reads(parts: list[Reads]) -> Reads:
+    """Join batches whose code tables differ (as a stream delivers them), sorted by time."""
+    parts = [p for p in parts if len(p)]
+    if not parts:
+        return Reads.empty()
+    antenna_ids = tuple(dict.fromkeys(a for p in parts for a in p.antenna_ids))
+    epcs = tuple(dict.fromkeys(e for p in parts for e in p.epcs))
+    a_index = {a: i for i, a in enumerate(antenna_ids)}
+    e_index = {e: i for i, e in enumerate(epcs)}
+    antenna = np.concatenate([np.array([a_index[a] for a in p.antenna_ids], dtype=np.int32)[p.antenna]
+                              for p in parts])
+    epc = np.concatenate([np.array([e_index[e] for e in p.epcs], dtype=np.int32)[p.epc] for p in parts])
+    cols = {k: np.concatenate([getattr(p, k) for p in parts])
+            for k in ("t_s", "rssi_dbm", "phase_rad", "doppler_hz", "channel_mhz")}
+    order = np.argsort(cols["t_s"], kind="stable")
+    return Reads(cols["t_s"][order], antenna[order], epc[order], cols["rssi_dbm"][order],
+                 cols["phase_rad"][order], cols["doppler_hz"][order], cols["channel_mhz"][order],
+                 antenna_ids, epcs)

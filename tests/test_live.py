@@ -1,0 +1,51 @@
+"""Live localization from a stream of read batches."""
+
+import numpy as np
+import pytest
+import synthetic as S
+
+from antspin.live import LiveLocator
+from antspin.methods import get_method
+from antspin.reads import Read, concat_reads
+
+
+def batches(reads, batch_s=0.5):
+    edges = np.arange(reads.t_s[0], reads.t_s[-1] + batch_s, batch_s)
+    for lo in edges:
+        yield reads.take((reads.t_s >= lo) & (reads.t_s < lo + batch_s)), lo + batch_s
+
+
+@pytest.mark.parametrize("scene", [S.scene_2d(side_tags=True), S.scene_3d()], ids=["2d", "3d"])
+def test_live_equals_offline_and_appears_as_the_beam_passes(scene):
+    cap = S.capture(scene)
+    offline = {t.epc: t for t in get_method("paper").locate(cap).tags}
+    live = LiveLocator(scene)
+    when = {}
+    for batch, now in batches(cap.reads):
+        for t in live.feed(batch, now_s=now):
+            when[t.epc] = now
+    final = live.finish()
+    assert [t.epc for t in final.tags] == [t.epc for t in scene.targets]
+    for t in final.tags:
+        assert t.position_m == pytest.approx(offline[t.epc].position_m, abs=1e-9)
+    if len(scene.spins) == 1:
+        # most tags were located well before the end of the spin, not all at the end
+        early = [e for e, w in when.items() if w < scene.spins[0].t_end_s - 10]
+        assert len(early) >= len(scene.targets) // 2, when
+    else:
+        # 3-D: nothing before both spins have passed the tag and all four references
+        assert min(when.values()) > scene.spins[1].t_start_s
+
+
+def test_feed_single_reads_and_concat():
+    scene = S.scene_2d()
+    cap = S.capture(scene)
+    r = cap.reads
+    reads = [Read(float(r.t_s[i]), "A", r.epcs[r.epc[i]], float(r.rssi_dbm[i])) for i in range(200)]
+    live = LiveLocator(scene)
+    live.feed(reads[:100])
+    live.feed(reads[100:])
+    merged = live.reads()
+    assert len(merged) == 200 and np.all(np.diff(merged.t_s) >= 0)
+    both = concat_reads([r.take(slice(0, 10)), r.take(slice(10, 20))])
+    assert both.epcs == r.epcs or set(both.epcs) <= set(r.epcs)
