@@ -1,6 +1,7 @@
 """The ``antspin`` command line.
 
     antspin locate CAPTURE [--method NAME] [--json FILE|-] [--csv FILE]
+    antspin simulate SCENE --seed N --out CAPTURE [--set NAME=VALUE ...]
     antspin methods
 
 Exit status: 0 when the capture was read (even if some tags could not be located),
@@ -79,6 +80,70 @@ def cmd_locate(args: argparse.Namespace) -> int:
     return 0
 
 
+ROOT = Path(__file__).resolve().parent.parent
+SCENES = ROOT / "assets" / "scenes"
+
+
+def scene_path(name: str | Path) -> Path:
+    """A scene file by path, or by name from assets/scenes (``paper-2d``)."""
+    p = Path(name)
+    if p.exists():
+        return p
+    named = SCENES / f"{name}.json"
+    if named.exists():
+        return named
+    known = ", ".join(sorted(f.stem for f in SCENES.glob("*.json")))
+    raise ValueError(f"no scene {str(name)!r} (a path, or one of: {known})")
+
+
+def _progress_bar(label: str):
+    """A one-line progress bar on stderr (only when stderr is a terminal)."""
+    tty = sys.stderr.isatty()
+
+    def show(fraction: float) -> None:
+        if tty:
+            n = int(30 * fraction)
+            sys.stderr.write(f"\r{label} [{'#' * n}{'.' * (30 - n)}] {100 * fraction:5.1f}%")
+            sys.stderr.flush()
+            if fraction >= 1.0:
+                sys.stderr.write("\n")
+
+    return show
+
+
+def _overrides(pairs: list[str]) -> dict:
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep:
+            raise ValueError(f"--set takes NAME=VALUE, not {pair!r}")
+        try:
+            out[key.strip()] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key.strip()] = value
+    return out
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from antspin.sim import SimParams, load_scene, simulate_to
+
+    scene, params = load_scene(scene_path(args.scene))
+    if args.set:
+        fields = set(SimParams.__dataclass_fields__)
+        extra = _overrides(args.set)
+        unknown = sorted(set(extra) - fields)
+        if unknown:
+            raise ValueError(f"unknown simulation parameter(s) {unknown}; see docs/simulator.md")
+        params = SimParams.from_dict({**params.to_dict(), **extra})
+    out = simulate_to(args.out, scene, params, seed=args.seed,
+                      progress=_progress_bar(f"simulating {Path(args.scene).stem}"))
+    capture = read_capture(out)
+    print(f"{out}: {len(capture.reads)} reads of {len(capture.scene.tags)} tags in "
+          f"{len(capture.scene.spins)} spin(s), seed {args.seed}")
+    print(f"locate with: antspin locate {out}")
+    return 0
+
+
 def cmd_methods(args: argparse.Namespace) -> int:
     for name, cls in METHODS.items():
         print(f"{name:18s} {cls.summary}")
@@ -98,6 +163,14 @@ def build_parser() -> argparse.ArgumentParser:
     loc.add_argument("--json", metavar="FILE|-", help="write estimates JSON (- for stdout)")
     loc.add_argument("--csv", metavar="FILE", help="write estimates CSV")
     loc.set_defaults(func=cmd_locate)
+
+    sim = sub.add_parser("simulate", help="simulate a spin of a scene into a capture")
+    sim.add_argument("scene", help="scene file, or a name from assets/scenes (e.g. paper-2d)")
+    sim.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    sim.add_argument("--out", type=Path, required=True, help="capture folder to write")
+    sim.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                     help="override a simulation parameter (repeatable)")
+    sim.set_defaults(func=cmd_simulate)
 
     met = sub.add_parser("methods", help="list the localization methods")
     met.set_defaults(func=cmd_methods)
