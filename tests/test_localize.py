@@ -183,3 +183,12 @@ def test_wang_single_channel():
     cap = Capture(S.scene_2d(), S.ideal_reads(S.scene_2d(), channels_mhz=(915.25,)))
     est = get_method("wang").locate(cap)
     assert all("single_channel" in t.flags for t in est.tags)
+
+
+def test_references_option_restricts_the_pair():
+    scene = S.scene_2d()
+    front = [r.epc for r in scene.references if r.plane == "front"]
+    est = get_method("paper", references=(front[0],)).locate(S.capture(scene))
+    assert all("reference_missing" in t.flags for t in est.tags)
+    est = get_method("paper", references=tuple(front)).locate(S.capture(scene))
+    assert all(t.located == (t.plane == "front") for t in est.tags)

@@ -67,14 +67,10 @@ def reference_distance(antenna: Antenna, ref: Tag) -> float:
     return float(np.linalg.norm(ref.position_m - centre))
 
 
-def choose_reference_pair(candidates: list[tuple[Tag, float]],
-                          pair: tuple[str, str] | None = None) -> tuple[int, int] | None:
-    """Which two references to use: ``pair`` by EPC if given, else the pair farthest apart
-    in log distance from the antenna (§6.4.4: diagonal corners, "the difference of data
-    between the two reference tags is the largest", give the smallest error)."""
-    if pair is not None:
-        idx = [i for i, (r, _) in enumerate(candidates) if r.epc in pair]
-        return (idx[0], idx[1]) if len(idx) == 2 else None
+def choose_reference_pair(candidates: list[tuple[Tag, float]]) -> tuple[int, int] | None:
+    """Which two references to use: the pair farthest apart in log distance from the
+    antenna (§6.4.4: diagonal corners, "the difference of data between the two reference
+    tags is the largest", give the smallest error). Candidates are (tag, distance)."""
     best, best_spread = None, 0.0
     for i, j in itertools.combinations(range(len(candidates)), 2):
         spread = abs(math.log(candidates[i][1] / candidates[j][1]))
@@ -87,14 +83,14 @@ def choose_reference_pair(candidates: list[tuple[Tag, float]],
 class PaperOptions:
     """``peaks``: §5.2 options. ``correct_time``: apply Eq. 9. ``branch``: the tag is
     'below' the antenna (the paper's deployment, §5.1) or 'above'. ``variant_3d``: §5.6
-    idea 'aoa' (1), 'sphere' (2) or 'eq18' (3). ``reference_pair``: two EPCs to use instead
-    of the automatic choice."""
+    idea 'aoa' (1), 'sphere' (2) or 'eq18' (3). ``references``: EPCs the references are
+    chosen from (default: all that serve the tag), e.g. to force one pair."""
 
     peaks: PeakParams = field(default_factory=PeakParams)
     correct_time: bool = True
     branch: str = "below"
     variant_3d: str = "eq18"
-    reference_pair: tuple[str, str] | None = None
+    references: tuple[str, ...] | None = None
 
     def __post_init__(self):
         if self.branch not in ("below", "above"):
@@ -145,8 +141,10 @@ class PaperMethod(Method):
         if mine.t_s is None:
             tag.flag(est.flags[0], f"spin {spin.id}: {est.details.get('reason')}")
             return None
+        allowed = self.options.references
         refs = [(r, peaks[r.epc]) for r in scene.references_for(target)
-                if r.epc in peaks and peaks[r.epc].t_s is not None]
+                if r.epc in peaks and peaks[r.epc].t_s is not None
+                and (allowed is None or r.epc in allowed)]
         t_tag = mine.t_s
         if self.options.correct_time:
             offsets = [theoretical_peak_time(view.rotation, view.antenna, r, p.t_s) - p.t_s
@@ -158,7 +156,7 @@ class PaperMethod(Method):
                 tag.flag("no_time_correction", f"spin {spin.id}: no reference peak")
         est.bearing_rad = float(view.rotation.azimuth_rad(t_tag))
         candidates = [(r, reference_distance(view.antenna, r)) for r, _ in refs]
-        pair = choose_reference_pair(candidates, self.options.reference_pair)
+        pair = choose_reference_pair(candidates)
         if pair is None:
             tag.flag("reference_missing", f"spin {spin.id}: {len(refs)} usable reference peak(s)"
                      f" among {[r.epc for r in scene.references_for(target)]}")
