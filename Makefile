@@ -9,11 +9,12 @@ STAMP  := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test]'
+	$(BIN)/pip install --quiet -e '.[test,bench]'
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/antspin locate captures/paper-2d-sample
+	$(BIN)/antspin simulate paper-2d --seed 1 --out .demo/paper-2d
+	$(BIN)/antspin locate .demo/paper-2d
 
 test: $(STAMP)
 	$(BIN)/ruff check antspin app tests scripts
@@ -23,10 +24,10 @@ lint: $(STAMP)
 	$(BIN)/ruff check antspin app tests scripts
 
 bench: $(STAMP)
-	$(BIN)/python -m app.bench
+	$(BIN)/antspin bench all
 
 samples: $(STAMP)
 	$(BIN)/python scripts/make_samples.py
 
 clean:
-	rm -rf $(VENV) .pytest_cache build *.egg-info
+	rm -rf $(VENV) .demo .pytest_cache build *.egg-info

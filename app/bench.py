@@ -1,8 +1,8 @@
-"""Benchmarks: ``make bench`` (``python -m app.bench``).
+"""Benchmarks: ``make bench`` (``antspin bench [throughput|accuracy|all]``).
 
-Throughput: load and locate a 1,000-tag x 500-read capture (reads/s per method).
-The figures are printed as Markdown and kept in ``reports/bench-throughput.md``; the
-README quotes them with the machine they were measured on.
+Throughput: load and locate a 1,000-tag x 500-read capture (reads/s per method), kept in
+``reports/bench-throughput.md``. Accuracy: `app.accuracy`, kept in ``reports/accuracy.md``.
+The README quotes both with the machine they were measured on.
 """
 
 from __future__ import annotations
@@ -97,16 +97,34 @@ def bench_throughput(repeat: int = 3) -> str:
     return "\n".join(lines)
 
 
+def run(what: str = "all", repeat: int = 3, seeds: int = 10, sweep_seeds: int = 5,
+        out: Path = REPORTS) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    if what in ("throughput", "all"):
+        text = bench_throughput(repeat)
+        print(text)
+        (out / "bench-throughput.md").write_text(text + "\n", encoding="utf-8")
+        print(f"\nwritten to {out / 'bench-throughput.md'}\n")
+    if what in ("accuracy", "all"):
+        from .accuracy import bench_accuracy
+
+        print(bench_accuracy(seeds, sweep_seeds, out))
+        print(f"written to {out / 'accuracy.md'}")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("what", nargs="?", default="all", choices=["throughput", "accuracy", "all"])
+    p.add_argument("--repeat", type=int, default=3, help="throughput: best of N (default 3)")
+    p.add_argument("--seeds", type=int, default=10, help="accuracy: seeds per scene (default 10)")
+    p.add_argument("--sweep-seeds", type=int, default=5, help="accuracy: seeds per sweep point")
+    p.add_argument("--out", type=Path, default=REPORTS, help="report folder (default reports/)")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m app.bench", description=__doc__)
-    p.add_argument("--repeat", type=int, default=3)
-    p.add_argument("--out", type=Path, default=REPORTS / "bench-throughput.md")
-    args = p.parse_args(argv)
-    text = bench_throughput(args.repeat)
-    print(text)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text + "\n", encoding="utf-8")
-    print(f"\nwritten to {args.out}")
+    add_arguments(p)
+    a = p.parse_args(argv)
+    run(a.what, a.repeat, a.seeds, a.sweep_seeds, a.out)
     return 0
 
 

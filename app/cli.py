@@ -2,6 +2,7 @@
 
     antspin locate CAPTURE [--method NAME] [--json FILE|-] [--csv FILE]
     antspin simulate SCENE --seed N --out CAPTURE [--set NAME=VALUE ...]
+    antspin bench [throughput|accuracy|all]
     antspin methods
 
 Exit status: 0 when the capture was read (even if some tags could not be located),
@@ -171,6 +172,12 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                      help="override a simulation parameter (repeatable)")
     sim.set_defaults(func=cmd_simulate)
+
+    ben = sub.add_parser("bench", help="benchmarks: throughput and accuracy (reports/)")
+    from . import bench
+
+    bench.add_arguments(ben)
+    ben.set_defaults(func=lambda a: bench.run(a.what, a.repeat, a.seeds, a.sweep_seeds, a.out) or 0)
 
     met = sub.add_parser("methods", help="list the localization methods")
     met.set_defaults(func=cmd_methods)

@@ -1,0 +1,295 @@
+"""Accuracy benchmark: every method on every scene over many seeds, and the §6.4 sweeps.
+
+    antspin bench accuracy [--seeds N] [--out reports/]     (part of `make bench`)
+
+Writes ``reports/accuracy.md`` (our figures beside the papers') and PNG plots: error CDFs
+like Shen Fig. 16–17 and the sweeps of Fig. 18–20 and §6.4.5.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from antspin.capture import Capture
+from antspin.estimate import Estimates
+from antspin.methods import METHODS, get_method
+from antspin.rotation import wrap_pi
+from antspin.scene import Scene, Shelf, Spin, Tag
+from antspin.sim import SimParams, load_scene, simulate
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENES = ROOT / "assets" / "scenes"
+REPORTS = ROOT / "reports"
+
+#: What the papers report (None: not reported). Bearing errors of Shen are given as
+#: "0.0674" without a unit; radians (3.9 deg) is the only reading consistent with Fig. 16a.
+PAPER = {
+    ("paper-2d", "paper"): dict(mean=0.0934, p90=None, max=0.263, bearing_deg=math.degrees(0.0674),
+                                distance=0.0437, source="Shen §6.2 (~150 cases)"),
+    ("paper-3d", "paper"): dict(mean=0.1301, p90=0.20, max=0.319, bearing_deg=math.degrees(0.0717),
+                                distance=0.0657, source="Shen §6.3, method 3 (~100 cases)"),
+    ("wang-room", "wang"): dict(mean=0.23, p90=0.37, max=None, bearing_deg=4.0, distance=None,
+                                source="Wang §II, §IV (3 tags x 100)"),
+}
+
+
+@dataclasses.dataclass
+class Errors:
+    """Errors of one method on many runs: positions of located targets, per-spin bearing
+    and distance errors, and how many targets were not located."""
+
+    position_m: list[float] = dataclasses.field(default_factory=list)
+    bearing_deg: list[float] = dataclasses.field(default_factory=list)
+    distance_m: list[float] = dataclasses.field(default_factory=list)
+    failed: int = 0
+    total: int = 0
+
+    def add(self, capture: Capture, est: Estimates) -> None:
+        scene = capture.scene
+        for t in est.tags:
+            if t.truth_m is None:
+                continue
+            self.total += 1
+            if t.located:
+                self.position_m.append(t.error_m)
+            else:
+                self.failed += 1
+            for sid, s in t.spins.items():
+                antenna = scene.antenna(scene.spin(sid).antenna)
+                d = t.truth_m - antenna.position_m
+                if s.bearing_rad is not None:
+                    true = math.atan2(d[1], d[0])
+                    self.bearing_deg.append(abs(math.degrees(wrap_pi(s.bearing_rad - true))))
+                if s.distance_m is not None:
+                    centre = antenna.phase_centre_m(math.atan2(d[1], d[0]))
+                    self.distance_m.append(abs(s.distance_m - float(np.linalg.norm(t.truth_m - centre))))
+
+
+def stats(x: list[float]) -> dict[str, float]:
+    a = np.asarray(x, dtype=float)
+    if a.size == 0:
+        return dict(mean=math.nan, median=math.nan, p90=math.nan, max=math.nan)
+    return dict(mean=a.mean(), median=float(np.median(a)), p90=float(np.percentile(a, 90)), max=a.max())
+
+
+def run(scene: Scene, params: SimParams, methods: list[str], seeds: range,
+        options: dict[str, dict] | None = None) -> dict[str, Errors]:
+    out = {m: Errors() for m in methods}
+    for seed in seeds:
+        capture = simulate(scene, params, seed=seed)
+        for m in methods:
+            out[m].add(capture, get_method(m, **(options or {}).get(m, {})).locate(capture))
+    return out
+
+
+# ---------------------------------------------------------------------------- §6.4 scene edits
+
+
+def _plane_axes(scene: Scene, plane_id: str) -> tuple[np.ndarray, np.ndarray]:
+    n = scene.plane(plane_id).normal
+    along = np.cross(n, [0.0, 0.0, 1.0])
+    return along / np.linalg.norm(along), n
+
+
+def with_spacing(scene: Scene, pitch_m: float) -> Scene:
+    """Fig. 18: each array's targets re-laid at ``pitch_m``, same grid shape and centre."""
+    tags = [t for t in scene.tags if t.is_reference or t.plane is None]
+    for plane in scene.planes:
+        mine = [t for t in scene.targets if t.plane == plane.id]
+        if not mine:
+            continue
+        along, _ = _plane_axes(scene, plane.id)
+        pos = np.array([t.position_m for t in mine])
+        centre = pos.mean(axis=0)
+        u = np.round((pos - centre) @ along / 1e-3) * 1e-3
+        cols, rows = np.unique(u).size, np.unique(np.round(pos[:, 2], 3)).size
+        for k, t in enumerate(mine):
+            i, j = k % cols, k // cols
+            p = centre + (i - (cols - 1) / 2) * pitch_m * along
+            p[2] = centre[2] + (j - (rows - 1) / 2) * pitch_m
+            tags.append(dataclasses.replace(t, position_m=p))
+    return dataclasses.replace(scene, tags=tags)
+
+
+def with_distance(scene: Scene, distance_m: float) -> Scene:
+    """Fig. 19: every tag array (plane, its tags and shelf) moved to ``distance_m`` from the
+    spin axis of the first antenna, along the plane's normal."""
+    axis = scene.antennas[0].position_m
+    shift = {}
+    planes = []
+    for p in scene.planes:
+        now = abs(float(np.dot(p.point_m - axis, p.normal)))
+        delta = -p.normal * (distance_m - now) * np.sign(np.dot(p.point_m - axis, -p.normal))
+        delta[2] = 0.0
+        shift[p.id] = delta
+        planes.append(dataclasses.replace(p, point_m=p.point_m + delta))
+    tags = [dataclasses.replace(t, position_m=t.position_m + shift[t.plane])
+            if t.plane in shift and t.position_m is not None else t for t in scene.tags]
+    shelves = []
+    for s in scene.shelves:  # a shelf follows the plane nearest to it
+        near = min(scene.planes, key=lambda p: abs(float(np.dot(s.center_m - p.point_m, p.normal))))
+        shelves.append(dataclasses.replace(s, center_m=s.center_m + shift[near.id]))
+    return dataclasses.replace(scene, planes=planes, tags=tags, shelves=shelves)
+
+
+def with_corner_references(scene: Scene, margin_m: float = 0.1) -> tuple[Scene, list[str]]:
+    """Fig. 20: four references per array at the corners of its target grid (+ margin).
+    Returns the scene and the corner names ('bottom-left', ...), EPCs ending in 1..4."""
+    names = ["bottom-left", "bottom-right", "top-left", "top-right"]
+    tags = [t for t in scene.tags if not t.is_reference]
+    for n, plane in enumerate(scene.planes):
+        mine = [t for t in scene.targets if t.plane == plane.id]
+        along, _ = _plane_axes(scene, plane.id)
+        pos = np.array([t.position_m for t in mine])
+        centre = pos.mean(axis=0)
+        u = (pos - centre) @ along
+        for k, (su, sz) in enumerate(((-1, -1), (1, -1), (-1, 1), (1, 1))):
+            p = centre + (su * (np.abs(u).max() + margin_m)) * along
+            p[2] = (pos[:, 2].min() - margin_m) if sz < 0 else (pos[:, 2].max() + margin_m)
+            tags.append(Tag(f"E2801160600002FE{n:04X}{k + 1:04X}", "reference", p, plane.id))
+    return dataclasses.replace(scene, tags=tags), names
+
+
+def with_speed(scene: Scene, deg_s: float) -> Scene:
+    spins = [dataclasses.replace(s, t_end_s=s.t_start_s + math.degrees(s.sweep_rad) / deg_s)
+             for s in scene.spins]
+    # later spins start after the earlier ones end
+    fixed: list[Spin] = []
+    for s in spins:
+        if fixed and s.t_start_s < fixed[-1].t_end_s:
+            d = fixed[-1].t_end_s + 2.0 - s.t_start_s
+            s = dataclasses.replace(s, t_start_s=s.t_start_s + d, t_end_s=s.t_end_s + d)
+        fixed.append(s)
+    return dataclasses.replace(scene, spins=fixed)
+
+
+# ---------------------------------------------------------------------------- report
+
+
+def _cm(x: float | None) -> str:
+    return "–" if x is None or not math.isfinite(x) else f"{100 * x:.1f}"
+
+
+def _deg(x: float | None) -> str:
+    return "–" if x is None or not math.isfinite(x) else f"{x:.2f}"
+
+
+def sweep(base: Scene, params: SimParams, edit: Callable[[Scene, float], Scene], values,
+          seeds: range, method: str = "paper", options: dict | None = None) -> list[dict]:
+    rows = []
+    for v in values:
+        e = run(edit(base, v), params, [method], seeds, {method: options or {}})[method]
+        rows.append(dict(value=v, **stats(e.position_m), failed=e.failed, total=e.total))
+    return rows
+
+
+def _plots(out: Path, cdfs: dict[str, dict[str, Errors]], sweeps: dict[str, list[dict]]) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files = []
+    for scene_name, by_method in cdfs.items():
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for m, e in by_method.items():
+            x = np.sort(np.asarray(e.position_m)) * 100
+            if x.size:
+                ax.step(x, np.arange(1, x.size + 1) / max(e.total, 1), where="post", label=m)
+        for (s, m), ref in PAPER.items():
+            if s == scene_name:
+                ax.axvline(ref["mean"] * 100, ls="--", c="k", lw=0.8, label=f"{m}: paper mean")
+        ax.set(xlabel="position error (cm)", ylabel="fraction of targets (failed = never)",
+               title=f"{scene_name}: error CDF", xlim=(0, None), ylim=(0, 1))
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        f = out / f"cdf-{scene_name}.png"
+        fig.tight_layout()
+        fig.savefig(f, dpi=110)
+        plt.close(fig)
+        files.append(f.name)
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7))
+    labels = {"spacing": ("tag spacing (cm)", "Fig. 18"), "distance": ("antenna-shelf distance (cm)", "Fig. 19"),
+              "references": ("reference pair", "Fig. 20"), "speed": ("rotation speed (deg/s)", "§6.4.5")}
+    for ax, (key, rows) in zip(axes.ravel(), sweeps.items(), strict=False):
+        xl, fig_name = labels[key]
+        y = [100 * r["mean"] for r in rows]
+        if key == "references":
+            ax.bar(range(len(rows)), y)
+            ax.set_xticks(range(len(rows)), [r["value"] for r in rows], rotation=30, fontsize=7, ha="right")
+        else:
+            x = [r["value"] * (100 if key != "speed" else 1) for r in rows]
+            ax.plot(x, y, "o-")
+        ax.set(xlabel=xl, ylabel="mean error (cm)", title=f"{fig_name}: {key}")
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "sweeps.png", dpi=110)
+    plt.close(fig)
+    return [*files, "sweeps.png"]
+
+
+def bench_accuracy(seeds: int = 10, sweep_seeds: int = 5, out: Path = REPORTS) -> str:
+    t0 = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    methods = list(METHODS)
+    lines = ["# Accuracy", "",
+             f"Each scene simulated with seeds 0..{seeds - 1} (`antspin bench accuracy`); errors over all "
+             "targets of all runs. Position errors of located targets; 'failed' counts targets not "
+             "located. Bearing error per spin against the true azimuth from the spin axis; distance "
+             "error against the true distance from the antenna. Paper figures in the rows marked *paper*.",
+             "", "| scene | method | located | mean cm | median cm | p90 cm | max cm | bearing mean deg | "
+             "distance mean cm |", "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    cdfs: dict[str, dict[str, Errors]] = {}
+    for path in sorted(SCENES.glob("*.json")):
+        scene, params = load_scene(path)
+        res = run(scene, params, methods, range(seeds))
+        cdfs[path.stem] = res
+        for m, e in res.items():
+            s = stats(e.position_m)
+            lines.append(f"| {path.stem} | `{m}` | {e.total - e.failed}/{e.total} | {_cm(s['mean'])} | "
+                         f"{_cm(s['median'])} | {_cm(s['p90'])} | {_cm(s['max'])} | "
+                         f"{_deg(stats(e.bearing_deg)['mean'])} | {_cm(stats(e.distance_m)['mean'])} |")
+            ref = PAPER.get((path.stem, m))
+            if ref:
+                lines.append(f"| {path.stem} | *paper* ({ref['source']}) | | {_cm(ref['mean'])} | | "
+                             f"{_cm(ref['p90'])} | {_cm(ref['max'])} | {_deg(ref['bearing_deg'])} | "
+                             f"{_cm(ref['distance'])} |")
+    base, params = load_scene(SCENES / "paper-2d.json")
+    ss = range(sweep_seeds)
+    sweeps = {
+        "spacing": sweep(base, params, with_spacing, [0.05, 0.10, 0.15, 0.20, 0.25, 0.30], ss),
+        "distance": sweep(base, params, with_distance, [0.45, 0.60, 0.75, 0.90, 1.05, 1.20, 1.50], ss),
+    }
+    corners, names = with_corner_references(base)
+    refs = sorted({r.epc[-4:] for r in corners.references})
+    ref_rows = []
+    for i, j in itertools.combinations(range(4), 2):
+        allowed = tuple(r.epc for r in corners.references if r.epc[-4:] in (refs[i], refs[j]))
+        e = run(corners, params, ["paper"], ss, {"paper": {"references": allowed}})["paper"]
+        ref_rows.append(dict(value=f"{names[i]} + {names[j]}", **stats(e.position_m), failed=e.failed,
+                             total=e.total))
+    sweeps["references"] = ref_rows
+    sweeps["speed"] = sweep(base, params, with_speed, [3.0, 4.0, 6.0], ss)
+    lines += ["", f"## §6.4 sweeps (paper-2d, method `paper`, seeds 0..{sweep_seeds - 1})", ""]
+    for key, rows in sweeps.items():
+        lines += [f"### {key}", "", "| value | located | mean cm | median cm | p90 cm | max cm |",
+                  "|---|---:|---:|---:|---:|---:|"]
+        for r in rows:
+            v = r["value"]
+            v = f"{100 * v:.0f} cm" if key in ("spacing", "distance") else (f"{v:g} deg/s" if key == "speed" else v)
+            lines.append(f"| {v} | {r['total'] - r['failed']}/{r['total']} | {_cm(r['mean'])} | "
+                         f"{_cm(r['median'])} | {_cm(r['p90'])} | {_cm(r['max'])} |")
+        lines.append("")
+    files = _plots(out, cdfs, sweeps)
+    lines += ["## Plots", ""] + [f"![{f}]({f})" for f in files]
+    lines += ["", f"_{time.perf_counter() - t0:.0f} s to run._"]
+    text = "\n".join(lines) + "\n"
+    (out / "accuracy.md").write_text(text, encoding="utf-8")
+    return text
