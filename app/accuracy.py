@@ -21,7 +21,7 @@ from antspin.capture import Capture
 from antspin.estimate import Estimates
 from antspin.methods import METHODS, get_method
 from antspin.rotation import wrap_pi
-from antspin.scene import Scene, Shelf, Spin, Tag
+from antspin.scene import Scene, Spin, Tag
 from antspin.sim import SimParams, load_scene, simulate
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -216,7 +216,8 @@ def _plots(out: Path, cdfs: dict[str, dict[str, Errors]], sweeps: dict[str, list
         plt.close(fig)
         files.append(f.name)
     fig, axes = plt.subplots(2, 2, figsize=(10, 7))
-    labels = {"spacing": ("tag spacing (cm)", "Fig. 18"), "distance": ("antenna-shelf distance (cm)", "Fig. 19"),
+    labels = {"spacing": ("tag spacing (cm)", "Fig. 18"),
+              "distance": ("antenna-shelf distance (cm)", "Fig. 19"),
               "references": ("reference pair", "Fig. 20"), "speed": ("rotation speed (deg/s)", "§6.4.5")}
     for ax, (key, rows) in zip(axes.ravel(), sweeps.items(), strict=False):
         xl, fig_name = labels[key]
@@ -283,7 +284,10 @@ def bench_accuracy(seeds: int = 10, sweep_seeds: int = 5, out: Path = REPORTS) -
                   "|---|---:|---:|---:|---:|---:|"]
         for r in rows:
             v = r["value"]
-            v = f"{100 * v:.0f} cm" if key in ("spacing", "distance") else (f"{v:g} deg/s" if key == "speed" else v)
+            if key in ("spacing", "distance"):
+                v = f"{100 * v:.0f} cm"
+            elif key == "speed":
+                v = f"{v:g} deg/s"
             lines.append(f"| {v} | {r['total'] - r['failed']}/{r['total']} | {_cm(r['mean'])} | "
                          f"{_cm(r['median'])} | {_cm(r['p90'])} | {_cm(r['max'])} |")
         lines.append("")
