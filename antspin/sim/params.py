@@ -1,0 +1,193 @@
+"""Every physical parameter of the simulator, with its unit in its name and its source.
+
+Units: ``_dbm`` dBm, ``_db`` dB, ``_dbi`` dBi (dBic for the circularly polarised reader
+antenna), ``_m`` metres, ``_deg`` degrees, ``_rad`` radians, ``_hz`` hertz, ``_s`` seconds,
+``_frac`` a dimensionless fraction. Angles are degrees here (this is an edge: scene files);
+the models convert them to radians. The table with all sources is ``docs/simulator.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+C_M_S = 299_792_458.0  # speed of light in vacuum (exact, SI definition)
+
+
+@dataclass(frozen=True)
+class SimParams:
+    # ------------------------------------------------------------------ reader (transmit/receive)
+    # 30 dBm = 1 W conducted: FCC 47 CFR 15.247(b)(3) limit for >= 50 hopping channels; the
+    # Impinj Speedway R420 (Shen 2019 §6.1) is adjustable up to 32.5 dBm.
+    tx_power_dbm: float = 30.0
+    # ~3 m of low-loss coax (LMR-240 class, ~0.3 dB/m at 900 MHz) plus connectors.
+    cable_loss_db: float = 1.0
+    # Reader receive sensitivity ~ -84 dBm (Impinj Speedway class, dense-reader mode; the
+    # Indy R2000 reader chip datasheet gives -84 dBm DRM with a +10 dBm carrier).
+    rx_sensitivity_dbm: float = -84.0
+    # 10 %..90 % width of the logistic decode-probability ramp around the sensitivity.
+    rx_ramp_db: float = 1.5
+    # Effective receiver noise (carrier leakage / phase noise dominated): assumed 10 dB below
+    # the sensitivity, i.e. decoding needs ~10 dB SNR (Miller-4 decoding, order of magnitude).
+    rx_noise_floor_dbm: float = -94.0
+    # Impinj readers report peak RSSI in 0.5 dB steps (Speedway LLRP low-level user data).
+    rssi_step_db: float = 0.5
+    # Impinj RF phase: 12 bits, 0..4095 over 2*pi (Speedway low-level user data app note).
+    phase_bits: int = 12
+    # Spread between repeated reads at one angle: a measured sweep of a real reader antenna
+    # against one tag at 1.2-1.7 m showed 0.3-0.9 dB; 0.5 dB (Gaussian, before the 0.5 dB
+    # quantisation) is the middle of that range.
+    rssi_read_sigma_db: float = 0.5
+    # Per-read phase noise: Gaussian, sigma ~ 0.1 rad (Yang et al., Tagoram, MobiCom 2014).
+    phase_read_sigma_rad: float = 0.1
+    # Doppler estimate noise: the reader derives Doppler from the phase drift within one tag
+    # reply (~2.4 ms at Miller 4, 250 kHz): sqrt(2)*0.1 rad / (2*pi*2.4 ms) ~ 10 Hz.
+    doppler_sigma_hz: float = 10.0
+
+    # ------------------------------------------------------------------ frequency hopping
+    # None: the FCC plan, 50 channels 902.75..927.25 MHz, 500 kHz apart (47 CFR 15.247(a)(1)).
+    channels_mhz: tuple[float, ...] | None = None
+    # Dwell per channel; FCC: average occupancy <= 0.4 s per 20 s with >= 50 channels.
+    hop_dwell_s: float = 0.2
+    # CW off + PLL settling at each hop, no reads (assumption, a few ms).
+    hop_gap_s: float = 0.005
+    # "random": a pseudo-random permutation of the channels, fixed per capture (FCC requires
+    # pseudo-random hopping); "sequential": channels in the listed order.
+    hop_order: str = "random"
+
+    # ------------------------------------------------------------------ Gen2 MAC (read rate)
+    # EPCglobal Gen2 / ISO 18000-63 timing of a dense-reader Miller-4 mode (Impinj "Dense
+    # Reader M4", the interference-tolerant kind its AutoSet dense-reader modes use indoors).
+    # The aggregate read rate follows from the slot durations and slotted-ALOHA efficiency
+    # (inventory.py): ~180 reads/s for many tags, which gives Shen's ~500 reads per tag per
+    # 3 deg/s rotation with 44 tags; FM0 at 640 kHz gives ~1150 reads/s. Not a free knob.
+    gen2_tari_s: float = 25e-6
+    gen2_blf_hz: float = 250e3
+    gen2_miller: int = 4
+    gen2_epc_reply_bits: int = 128  # PC 16 + EPC 96 + CRC 16
+    # Sub-grid of the MAC: the share of the read rate is updated this often.
+    mac_grid_s: float = 0.1
+
+    # ------------------------------------------------------------------ reader antenna
+    # 9 dBic circular panel with ~70 deg one-way 3 dB beamwidth: typical far-field UHF panel
+    # antenna datasheets (e.g. 9 dBic / 65-70 deg class); same as the capture-format example.
+    antenna_gain_dbi: float = 9.0
+    antenna_hpbw_az_deg: float = 70.0
+    antenna_hpbw_el_deg: float = 70.0
+    # Front-to-back ratio of such panels: 20-25 dB in datasheets.
+    antenna_front_to_back_db: float = 22.0
+    # Electrical boresight offset from the mechanical zero: the measured sweep showed 2-6 deg.
+    antenna_squint_az_deg: float = 3.0
+    antenna_squint_el_deg: float = 0.0
+    # Left/right half-beamwidths differ by +-this fraction (Wang et al.: the interrogation
+    # zone is "not exactly symmetrical in practice"); an assumption, small.
+    antenna_asymmetry_frac: float = 0.05
+    # Use the scene's Antenna.gain_dbi / beamwidth_deg hints when present.
+    use_scene_antenna_hints: bool = True
+    # Circularly polarised reader antenna, linearly polarised tag: 3 dB per link (physics).
+    polarization_loss_db: float = 3.0
+
+    # ------------------------------------------------------------------ tag
+    # Half-wave dipole: 2.15 dBi (physics); small label tags are close to it.
+    tag_gain_dbi: float = 2.0
+    # "dipole" (half-wave dipole pattern around the tag axis) or "isotropic".
+    tag_pattern: str = "dipole"
+    # Chip turn-on power: about -18 dBm (Monza 4: -19.5 dBm, Monza R6: -22.1 dBm read sensitivity).
+    tag_sensitivity_dbm: float = -18.0
+    # 10 %..90 % width of the logistic turn-on ramp (chip spread within a read attempt).
+    tag_power_ramp_db: float = 1.5
+    # Modulation (backscatter) loss: Griffin & Durgin 2009 modulation factor M = |dGamma|^2/4,
+    # ideal ASK -6 dB, real tags -5..-10 dB; mid value.
+    backscatter_loss_db: float = 8.0
+    # Per-tag static spread (drawn once per tag): tag antenna gain (mounting, detuning by the
+    # material behind it) enters both links, so RSSI spreads 2x this; chip sensitivity spread
+    # enters powering only. Same-type tags 20 cm apart in a real room differed by up to 15 dB
+    # (multipath included, which is modelled separately): a few dB in total is defensible.
+    tag_gain_sigma_db: float = 1.5
+    tag_sensitivity_sigma_db: float = 1.0
+    # Each tag adds its own constant reflection phase (chip/antenna); uniform in [0, 2*pi).
+    tag_phase_offsets: bool = True
+
+    # ------------------------------------------------------------------ multipath
+    # Floor at z = floor_z_m as an image source, |Gamma| = floor_gamma with phase pi.
+    # Concrete: |Gamma| ~ 0.3-0.6; ITU-R P.2040 concrete (eps_r 5.24) gives 0.39 at normal
+    # incidence. 0 disables the floor.
+    floor_gamma: float = 0.4
+    floor_z_m: float = 0.0
+    # Phase of every reflection coefficient unless a reflector says otherwise (pi: a denser
+    # medium at near-normal incidence).
+    reflection_phase_deg: float = 180.0
+    # Further reflectors: dicts {"type": "plane"|"rect"|"shelf", ...} (see channel.py).
+    reflectors: tuple[dict, ...] = ()
+
+    # ------------------------------------------------------------------ turntable
+    # Start latency after the recorded t_start and a speed error, unknown to the capture
+    # (what Shen 2019 Eq. 9 corrects with reference tags: "hardware delays, software delays,
+    # and artificial delays"). Drawn per spin: latency ~ N(mean, sd) clipped at 0, speed
+    # error ~ N(0, sd). Assumptions: a switch-started table, +-0.5 % speed.
+    turntable_latency_s: float = 0.5
+    turntable_latency_sigma_s: float = 0.2
+    turntable_speed_error_sigma_frac: float = 0.005
+    # Encoder reports written to motion.csv at this rate (0: none, as Shen's timed table).
+    motion_report_hz: float = 0.0
+    motion_resolution_deg: float = 0.1
+
+    # ------------------------------------------------------------------ engine
+    # Internal time chunk: fixes the random streams, so results do not depend on batch sizes.
+    chunk_s: float = 10.0
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def channel_plan_hz(self) -> tuple[float, ...]:
+        if self.channels_mhz is not None:
+            return tuple(float(f) * 1e6 for f in self.channels_mhz)
+        return tuple((902.75 + 0.5 * k) * 1e6 for k in range(50))
+
+    @property
+    def antenna_hpbw_az_rad(self) -> float:
+        return math.radians(self.antenna_hpbw_az_deg)
+
+    @property
+    def antenna_hpbw_el_rad(self) -> float:
+        return math.radians(self.antenna_hpbw_el_deg)
+
+    def replace(self, **changes: Any) -> SimParams:
+        return dataclasses.replace(self, **changes)
+
+    # ------------------------------------------------------------------ dict round trip
+    @classmethod
+    def from_dict(cls, d: dict | None, warnings: list[str] | None = None) -> SimParams:
+        """Overrides from a dict; unknown keys are ignored (and named in ``warnings``)."""
+        if not d:
+            return cls()
+        known = {f.name: f for f in dataclasses.fields(cls)}
+        kwargs: dict[str, Any] = {}
+        for key, value in d.items():
+            if key not in known:
+                if warnings is not None:
+                    warnings.append(f"simulation: ignoring unknown parameter {key!r}")
+                continue
+            if key == "channels_mhz":
+                value = None if value is None else tuple(float(v) for v in value)
+            elif key == "reflectors":
+                value = tuple(dict(r) for r in value)
+            elif isinstance(getattr(cls(), key), bool):
+                value = bool(value)
+            elif isinstance(getattr(cls(), key), int) and not isinstance(value, bool):
+                value = int(value)
+            elif isinstance(getattr(cls(), key), float):
+                value = float(value)
+            kwargs[key] = value
+        return cls(**kwargs)
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, tuple):
+                v = [dict(x) if isinstance(x, dict) else x for x in v]
+            out[f.name] = v
+        return out
+
