@@ -31,6 +31,7 @@ FLAGS = {
     "reference_degenerate": "the two references are at the same distance from the antenna",
     "no_time_correction": "no reference peak to correct t_start (Eq. 9); nominal timing used",
     "bearing_misses_plane": "the bearing ray never meets the tag's plane",
+    "distance_implausible": "Eq. 14 gives a distance beyond any passive tag's range",
     "distance_short": "the distance is shorter than the bearing's reach; nearest point used",
     "needs_two_antennas": "3-D needs the tag seen from two antenna positions",
     "rays_parallel": "the two bearings do not cross in front of both antennas",

@@ -83,12 +83,16 @@ class PeakFit:
         return a * x * x + b * x + c
 
 
-def unwrap_full_turn(t_s: np.ndarray, spin: Spin) -> tuple[np.ndarray, float]:
-    """Make a 360-degree spin's reads contiguous: cut at the largest circular gap.
+def unwrap_full_turn(t_s: np.ndarray, spin: Spin, rssi_dbm: np.ndarray | None = None,
+                     gap_s: float = math.inf) -> tuple[np.ndarray, float]:
+    """Make a 360-degree spin's reads contiguous: cut the circle where no lobe is.
 
-    Returns the reads' times with those before the cut moved one turn later, and the
-    shift applied (0 when the largest gap already spans the start/end of the spin).
-    Not in the paper, whose tags never straddle the start; needed in the world frame.
+    The cut goes in the largest gap between reads. A tag read all the way round (every
+    gap shorter than ``gap_s``: back lobe and reflections fill the circle) has no such
+    gap; it is then cut half a turn from its strongest read, so the lobe stays whole.
+    Returns the times with those before the cut moved one turn later, and the shift
+    applied (0 when the cut falls at the spin's own start/end). Not in the paper, whose
+    tags never straddle the start; needed in the world frame.
     """
     if not spin.is_full_turn or t_s.size < 2:
         return t_s, 0.0
@@ -96,6 +100,13 @@ def unwrap_full_turn(t_s: np.ndarray, spin: Spin) -> tuple[np.ndarray, float]:
     gaps = np.diff(t_s)
     wrap_gap = (t_s[0] + turn) - t_s[-1]
     k = int(np.argmax(gaps))
+    if max(gaps[k], wrap_gap) < gap_s and rssi_dbm is not None:
+        top = t_s[rssi_dbm == rssi_dbm.max()]
+        phase = 2 * np.pi * (top - spin.t_start_s) / turn
+        centre = spin.t_start_s + turn * (np.angle(np.mean(np.exp(1j * phase))) % (2 * np.pi)) / (2 * np.pi)
+        cut = centre + turn / 2 if centre + turn / 2 < spin.t_end_s else centre - turn / 2
+        shifted = np.where(t_s < cut, t_s + turn, t_s)
+        return shifted, (turn if np.any(t_s < cut) else 0.0)
     if gaps[k] <= wrap_gap:
         return t_s, 0.0
     shifted = t_s.copy()
@@ -122,10 +133,9 @@ def intercept_window(t_s: np.ndarray, rssi_dbm: np.ndarray, half_width_s: float
     """§5.2, Fig. 9c: keep reads within ``half_width_s`` of the maximum RSSI's time.
 
     RSSI comes in 0.5 dB steps, so the maximum is often shared by several reads; the
-    window is centred on the mean time of those reads rather than on the first of them.
+    window is centred on the median time of those reads rather than on the first of them.
     """
-    top = rssi_dbm == rssi_dbm.max()
-    centre = float(np.mean(t_s[top]))
+    centre = float(np.median(t_s[rssi_dbm == rssi_dbm.max()]))
     lo, hi = centre - half_width_s, centre + half_width_s
     return (t_s >= lo) & (t_s <= hi), (lo, hi)
 
@@ -177,7 +187,7 @@ def fit_peak(t_s: np.ndarray, rssi_dbm: np.ndarray, spin: Spin,
     t_s = np.asarray(t_s, dtype=float)
     rssi_dbm = np.asarray(rssi_dbm, dtype=float)
     rate_deg_s = math.degrees(spin.rate_rad_s)
-    t_u, turn = unwrap_full_turn(t_s, spin)
+    t_u, turn = unwrap_full_turn(t_s, spin, rssi_dbm, params.gap_deg / rate_deg_s)
     empty = np.zeros(t_s.size, dtype=bool)
 
     def failed(flag, reason, block=empty, kept=empty, window=(math.nan, math.nan)):

@@ -19,10 +19,11 @@ Q = math.log(0.5) / math.log(math.cos(math.radians(HPBW_DEG / 2)))  # one-way co
 
 def ideal_reads(scene: Scene, rate_hz: float = 20.0, p0_dbm: float = -30.0, n: float = 4.0,
                 zone_deg: float = 60.0, channels_mhz=(902.75, 915.25, 927.25),
-                true_start_offset_s: float = 0.0, seed: int = 0) -> Reads:
+                true_start_offset_s: float = 0.0, back_lobe_db: float = 25.0, seed: int = 0) -> Reads:
     """Every tag read ``rate_hz`` times a second while within ``zone_deg`` of boresight.
 
     ``true_start_offset_s``: the turntable really starts this much later than recorded.
+    The pattern never falls below ``-back_lobe_db`` (reads all round with ``zone_deg=180``).
     """
     rng = np.random.default_rng(seed)
     cols = {k: [] for k in ("t", "ant", "epc", "rssi", "phase", "chan")}
@@ -41,7 +42,8 @@ def ideal_reads(scene: Scene, rate_hz: float = 20.0, p0_dbm: float = -30.0, n: f
             off = (az - az_tag + np.pi) % (2 * np.pi) - np.pi
             inside = np.abs(off) < math.radians(zone_deg)
             d = float(np.linalg.norm(d_vec))
-            rssi = p0_dbm - 10 * n * math.log10(d) + 20 * Q * np.log10(np.cos(off[inside]))
+            pattern = 20 * Q * np.log10(np.maximum(np.cos(off[inside]), 1e-6))
+            rssi = p0_dbm - 10 * n * math.log10(d) + np.maximum(pattern, -back_lobe_db)
             cols["t"].append(t[inside])
             cols["ant"].append(np.full(inside.sum(), ant_ids.index(ant.id)))
             cols["epc"].append(np.full(inside.sum(), k))

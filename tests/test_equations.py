@@ -189,3 +189,17 @@ def test_wavelet_denoise_noise_free_unchanged_noisy_smoothed():
     assert wavelet_denoise(clean) == pytest.approx(clean, abs=0.05)
     noisy = clean + np.random.default_rng(0).normal(0, 1.0, t.size)
     assert np.std(wavelet_denoise(noisy) - clean) < 0.7 * np.std(noisy - clean)
+
+
+def test_read_all_round_is_cut_opposite_the_peak():
+    from antspin.peaks import fit_peak
+
+    spin = Spin("S", "A", 0.0, 120.0, 0.0, 2 * math.pi)
+    t = np.arange(0.0, 120.0, 0.1)
+    t = np.delete(t, [800])  # the largest gap, 0.2 s, right at the peak (t = 80 s)
+    off = 2 * math.pi * (t - 80.0) / 120.0
+    rssi = -50 + np.maximum(35 * np.log10(np.maximum(np.cos(off), 1e-6)), -25)
+    t_u, turn = unwrap_full_turn(t, spin, rssi, gap_s=5 / 3)
+    assert turn == 120.0 and np.ptp(t_u[np.abs(rssi - rssi.max()) < 3]) < 40  # whole, not split
+    fit = fit_peak(t, rssi, spin)
+    assert fit.peak_t_s == pytest.approx(80.0, abs=0.05)

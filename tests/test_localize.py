@@ -49,6 +49,22 @@ def test_each_array_uses_its_own_references():
         assert set(t.spins["A1"].details["references"]) == refs[t.plane]
 
 
+def test_tags_read_all_the_way_round_keep_their_lobe_whole():
+    # back lobe and reflections fill the circle: no gap to cut at, so the cut must fall
+    # half a turn from the peak, wherever the largest (short) gap happens to be
+    scene = S.scene_2d(side_tags=True)
+    est = get_method("paper").locate(S.capture(scene, zone_deg=180.0))
+    assert max(errors(est).values()) < 0.01
+
+
+def test_implausible_distance_is_rejected():
+    scene = S.scene_2d()
+    cap = S.capture(scene)
+    est = get_method("paper", max_distance_m=1.0).locate(cap)
+    far = [t for t in est.tags if np.linalg.norm(t.truth_m - scene.antennas[0].position_m) > 1.0]
+    assert far and all("distance_implausible" in t.flags and not t.located for t in far)
+
+
 @pytest.mark.parametrize("direction,start_deg,sweep_deg", [(-1, 0.0, 360.0), (1, 37.0, 360.0),
                                                              (-1, 200.0, 360.0), (1, 10.0, 180.0)])
 def test_paper_2d_any_direction_and_start(direction, start_deg, sweep_deg):

@@ -84,13 +84,17 @@ class PaperOptions:
     """``peaks``: §5.2 options. ``correct_time``: apply Eq. 9. ``branch``: the tag is
     'below' the antenna (the paper's deployment, §5.1) or 'above'. ``variant_3d``: §5.6
     idea 'aoa' (1), 'sphere' (2) or 'eq18' (3). ``references``: EPCs the references are
-    chosen from (default: all that serve the tag), e.g. to force one pair."""
+    chosen from (default: all that serve the tag), e.g. to force one pair.
+    ``max_distance_m``: Eq. 14 is exponential in alpha, so references with nearly equal
+    peaks can give any distance; one beyond this is rejected (20 m: a passive tag at 4 W
+    EIRP and -18 dBm sensitivity powers up to ~16 m in free space)."""
 
     peaks: PeakParams = field(default_factory=PeakParams)
     correct_time: bool = True
     branch: str = "below"
     variant_3d: str = "eq18"
     references: tuple[str, ...] | None = None
+    max_distance_m: float = 20.0
 
     def __post_init__(self):
         if self.branch not in ("below", "above"):
@@ -167,9 +171,15 @@ class PaperMethod(Method):
             tag.flag("reference_degenerate", f"spin {spin.id}: references {r1.epc}, {r2.epc} "
                      f"give equal peaks ({p1:.2f} dBm) or distances ({d1:.3f} m)")
             return est
-        est.distance_m = float(distance_from_references(est.peak_rssi_dbm, p1, p2, d1, d2))
+        distance = float(distance_from_references(est.peak_rssi_dbm, p1, p2, d1, d2))
         est.details.update(references=[r1.epc, r2.epc],
                            path_loss_exponent=float(path_loss_exponent(p1, p2, d1, d2)))
+        if not 0 < distance <= self.options.max_distance_m:
+            tag.flag("distance_implausible", f"spin {spin.id}: Eq. 14 gives {distance:.3g} m from "
+                     f"references {r1.epc} ({p1:.1f} dBm, {d1:.2f} m) and {r2.epc} ({p2:.1f} dBm, "
+                     f"{d2:.2f} m)")
+            return est
+        est.distance_m = distance
         return est
 
     # -------------------------------------------------------------------- geometry

@@ -115,10 +115,11 @@ class WangMethod(Method):
                 if idx.size < o.peaks.min_reads:
                     tag.flag("too_few_reads", f"spin {spin.id}: {idx.size} reads")
                     continue
-                t_u, _ = unwrap_full_turn(reads.t_s[idx], spin)
+                gap_s = o.peaks.gap_deg / math.degrees(spin.rate_rad_s)
+                t_u, _ = unwrap_full_turn(reads.t_s[idx], spin, reads.rssi_dbm[idx], gap_s)
                 order = np.argsort(t_u, kind="stable")
                 idx, t_u = idx[order], t_u[order]
-                block = main_block(t_u, o.peaks.gap_deg / math.degrees(spin.rate_rad_s))
+                block = main_block(t_u, gap_s)
                 # Progress at the unwrapped times: reads moved one turn continue past the sweep.
                 moved = t_u > spin.t_end_s
                 theta = np.asarray(view.rotation.progress_rad(
