@@ -109,6 +109,12 @@ class SimParams:
     tag_sensitivity_sigma_db: float = 1.0
     # Each tag adds its own constant reflection phase (chip/antenna); uniform in [0, 2*pi).
     tag_phase_offsets: bool = True
+    # The reader's own phase offset per carrier. "random": each channel (per antenna port)
+    # its own offset, uniform in [0, 2*pi), fixed per capture: Impinj readers re-lock at each
+    # hop and document a different offset per channel. "common": one offset for all carriers,
+    # as the Wang paper's reader measured (§III-C, Fig. 4: phase-vs-frequency slope 0.1208
+    # against 0.1256 in theory), which its dual-frequency ranging relies on.
+    channel_phase_offsets: str = "random"
 
     # ------------------------------------------------------------------ multipath
     # Floor at z = floor_z_m as an image source, |Gamma| = floor_gamma with phase pi.

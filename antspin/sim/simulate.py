@@ -143,6 +143,11 @@ class _Engine:
 
         n_ant, n_ch = len(scene.antennas), self.hop.channels_hz.size
         self.channel_phase_rad = rng.uniform(0, 2 * np.pi, (n_ant, n_ch))
+        if p.channel_phase_offsets == "common":
+            self.channel_phase_rad[:] = self.channel_phase_rad[:, :1]
+        elif p.channel_phase_offsets != "random":
+            raise ValueError(f"channel_phase_offsets must be 'random' or 'common', not "
+                             f"{p.channel_phase_offsets!r}")
 
         self.spins: list[_SpinSim] = []
         for s in scene.spins:
