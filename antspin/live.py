@@ -1,8 +1,9 @@
 """Locating during a spin: reads arrive as a stream, estimates as the beam passes each tag.
 
 `LiveLocator` keeps every read fed to it. A target is *passed* in a spin once the beam has
-turned ``gap_deg + window_deg`` beyond the tag's strongest read with no read for
-``gap_deg`` (the §5.2 block and window are then complete), or once the spin has ended.
+turned the block gap + ``window_deg`` beyond the tag's strongest read with no read for
+the block gap (`antspin.peaks.block_gap_s`: the §5.2 block and window are then
+complete), or once the spin has ended.
 A target is located when it is passed in every spin and its reference tags are passed
 too; the method then runs on that tag alone. A tag read again later (a 360-degree spin
 comes back round to where it started; a reference seen once more) is located anew at
@@ -20,6 +21,7 @@ import numpy as np
 from .capture import Capture
 from .estimate import Estimates, TagEstimate
 from .methods import get_method
+from .peaks import PeakParams, block_gap_s
 from .reads import Read, Reads, concat_reads
 from .scene import Scene, Spin
 
@@ -38,9 +40,7 @@ class LiveLocator:
     def __init__(self, scene: Scene, method: str = "paper", **options):
         self.scene = scene
         self.method = get_method(method, **options)
-        peaks = getattr(self.method.options, "peaks", None)
-        self._gap_deg = peaks.gap_deg if peaks else 5.0
-        self._window_deg = peaks.window_deg if peaks else 15.0
+        self._peaks = getattr(self.method.options, "peaks", None) or PeakParams()
         self._batches: list[Reads] = []
         self._seen: dict[tuple[str, str], _Seen] = {}  # (epc, spin id)
         self._located: dict[str, TagEstimate] = {}
@@ -78,8 +78,8 @@ class LiveLocator:
         seen = self._seen.get((epc, spin.id))
         if seen is None:
             return False  # may still come into view
-        rate = math.degrees(spin.rate_rad_s)
-        gap_s, window_s = self._gap_deg / rate, self._window_deg / rate
+        gap_s = block_gap_s(spin, self._peaks)
+        window_s = self._peaks.window_deg / math.degrees(spin.rate_rad_s)
         return (self.now_s - seen.last_t_s > gap_s
                 and self.now_s - seen.best_t_s > gap_s + window_s)
 

@@ -30,10 +30,18 @@ from .scene import Spin
 class PeakParams:
     """Options of the §5.2 pipeline.
 
-    ``gap_deg``: a gap between consecutive reads wider than this (degrees of rotation)
-    splits blocks. 5 deg is 1.7 s at the paper's 3 deg/s: several times the typical gap
-    between reads of a tag in the beam (0.1–0.5 s at 2–10 reads/s), so Poisson-spaced
-    reads of one lobe stay one block, while reflections tens of degrees away do not join it.
+    ``gap_deg``/``gap_s``: a gap between consecutive reads wider than both (degrees of
+    rotation, seconds) splits blocks. 5 deg is 1.7 s at the paper's 3 deg/s: several times
+    the typical gap between reads of a tag in the beam (0.1–0.5 s at 2–10 reads/s), so
+    Poisson-spaced reads of one lobe stay one block, while reflections tens of degrees away
+    do not join it. The paper splits on timestamps, and some gaps are made in time, not
+    angle: a tag near its threshold drops out on faded carriers, and with 0.2 s hop dwells
+    a few faded channels in a row silence it for up to a second; so a block is never split
+    by less than ``gap_s`` = 1 s, however fast the turntable. Reads arrive at random
+    (slotted ALOHA), so gaps between reads are near-exponential: with a tag's rate lambda
+    (median gap ln2/lambda) one of N ~ 400 gaps exceeds x with probability N e^(-lambda x),
+    below 1 % for x > 10.6/lambda = 15 median gaps; so neither is a block split by less
+    than ``gap_median_factor`` = 15 of the tag's own median gaps.
 
     ``window_deg``: half-width of the interception window; 15 deg equals the paper's ±5 s
     at 3 deg/s and keeps the top of a 65–70 deg beam, where a parabola fits the lobe.
@@ -46,6 +54,8 @@ class PeakParams:
     """
 
     gap_deg: float = 5.0
+    gap_s: float = 1.0
+    gap_median_factor: float = 15.0
     window_deg: float = 15.0
     wavelet: str = "sym4"
     level: int = 3
@@ -181,13 +191,23 @@ def quadratic_vertex(a: float, b: float, c: float) -> tuple[float, float]:
     return t_peak, c - b * b / (4.0 * a)
 
 
+def block_gap_s(spin: Spin, params: PeakParams, t_s: np.ndarray | None = None) -> float:
+    """The gap that splits blocks in ``spin``: ``gap_deg`` of rotation, at least ``gap_s``
+    and (given the tag's sorted read times ``t_s``) ``gap_median_factor`` median gaps."""
+    gap = max(params.gap_deg / math.degrees(spin.rate_rad_s), params.gap_s)
+    if t_s is not None and t_s.size > 2:
+        gap = max(gap, params.gap_median_factor * float(np.median(np.diff(t_s))))
+    return gap
+
+
 def fit_peak(t_s: np.ndarray, rssi_dbm: np.ndarray, spin: Spin,
              params: PeakParams = PeakParams()) -> PeakFit:
     """Run §5.2 on one tag's reads in one spin (times sorted, inside the spin)."""
     t_s = np.asarray(t_s, dtype=float)
     rssi_dbm = np.asarray(rssi_dbm, dtype=float)
     rate_deg_s = math.degrees(spin.rate_rad_s)
-    t_u, turn = unwrap_full_turn(t_s, spin, rssi_dbm, params.gap_deg / rate_deg_s)
+    gap_s = block_gap_s(spin, params, t_s)
+    t_u, turn = unwrap_full_turn(t_s, spin, rssi_dbm, gap_s)
     empty = np.zeros(t_s.size, dtype=bool)
 
     def failed(flag, reason, block=empty, kept=empty, window=(math.nan, math.nan)):
@@ -196,7 +216,7 @@ def fit_peak(t_s: np.ndarray, rssi_dbm: np.ndarray, spin: Spin,
 
     if t_s.size < params.min_reads:
         return failed("too_few_reads", f"{t_s.size} reads (need {params.min_reads})")
-    block = main_block(t_u, params.gap_deg / rate_deg_s)
+    block = main_block(t_u, gap_s)
     kept, window = intercept_window(t_u, np.where(block, rssi_dbm, -np.inf),
                                     params.window_deg / rate_deg_s)
     kept &= block

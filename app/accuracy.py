@@ -236,6 +236,35 @@ def _plots(out: Path, cdfs: dict[str, dict[str, Errors]], sweeps: dict[str, list
     return [*files, "sweeps.png"]
 
 
+#: Channel effects removed one by one (``antspin bench accuracy`` ablation): where the
+#: error of the paper method comes from. Each row keeps the changes of the rows above.
+ABLATION = [
+    ("all effects (default)", {}),
+    ("no per-tag gain/sensitivity spread", dict(tag_gain_sigma_db=0.0, tag_sensitivity_sigma_db=0.0)),
+    ("no floor reflection", dict(floor_gamma=0.0)),
+    ("no other reflectors (shelves, walls)", dict(reflectors=())),
+    ("no per-read noise", dict(rssi_read_sigma_db=0.0, phase_read_sigma_rad=0.0)),
+    ("no squint, no turntable latency/speed error",
+     dict(antenna_squint_az_deg=0.0, antenna_asymmetry_frac=0.0, turntable_latency_s=0.0,
+          turntable_latency_sigma_s=0.0, turntable_speed_error_sigma_frac=0.0)),
+]
+
+
+def ablation(scene_name: str, seeds: range, method: str = "paper") -> list[str]:
+    scene, params = load_scene(SCENES / f"{scene_name}.json")
+    lines = [f"### {scene_name}, method `{method}`", "",
+             "| channel | located | mean cm | p90 cm | bearing mean deg | distance mean cm |",
+             "|---|---:|---:|---:|---:|---:|"]
+    changes: dict = {}
+    for label, change in ABLATION:
+        changes.update(change)
+        e = run(scene, dataclasses.replace(params, **changes), [method], seeds)[method]
+        s = stats(e.position_m)
+        lines.append(f"| {label} | {e.total - e.failed}/{e.total} | {_cm(s['mean'])} | {_cm(s['p90'])} | "
+                     f"{_deg(stats(e.bearing_deg)['mean'])} | {_cm(stats(e.distance_m)['mean'])} |")
+    return lines + [""]
+
+
 def bench_accuracy(seeds: int = 10, sweep_seeds: int = 5, out: Path = REPORTS) -> str:
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
@@ -291,6 +320,10 @@ def bench_accuracy(seeds: int = 10, sweep_seeds: int = 5, out: Path = REPORTS) -
             lines.append(f"| {v} | {r['total'] - r['failed']}/{r['total']} | {_cm(r['mean'])} | "
                          f"{_cm(r['median'])} | {_cm(r['p90'])} | {_cm(r['max'])} |")
         lines.append("")
+    lines += [f"## Where the error comes from (ablation, seeds 0..{sweep_seeds - 1})", "",
+              "The simulator's channel effects switched off one at a time, cumulatively.", ""]
+    for name in ("paper-2d", "paper-3d"):
+        lines += ablation(name, ss)
     files = _plots(out, cdfs, sweeps)
     lines += ["## Plots", ""] + [f"![{f}]({f})" for f in files]
     lines += ["", f"_{time.perf_counter() - t0:.0f} s to run._"]

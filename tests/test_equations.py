@@ -203,3 +203,17 @@ def test_read_all_round_is_cut_opposite_the_peak():
     assert turn == 120.0 and np.ptp(t_u[np.abs(rssi - rssi.max()) < 3]) < 40  # whole, not split
     fit = fit_peak(t, rssi, spin)
     assert fit.peak_t_s == pytest.approx(80.0, abs=0.05)
+
+
+def test_block_gap_scales_with_the_tags_own_read_rate():
+    from antspin.peaks import PeakParams, block_gap_s
+
+    spin = Spin("S", "A", 0.0, 60.0, 0.0, 2 * math.pi)  # 6 deg/s: 5 deg is 0.83 s
+    p = PeakParams()
+    assert block_gap_s(spin, p) == pytest.approx(1.0)  # the floor in time
+    rng = np.random.default_rng(7)
+    t = np.cumsum(rng.exponential(1 / 6.0, 400))  # 6 reads/s, Poisson
+    gap = block_gap_s(spin, p, t)
+    assert gap == pytest.approx(15 * np.median(np.diff(t)))
+    assert main_block(t, gap).all()  # no gap of a Poisson stream splits it
+    assert not main_block(np.append(t, t[-1] + 10 * gap), gap).all()

@@ -20,7 +20,7 @@ import numpy as np
 from .. import geometry as geo
 from ..capture import Capture
 from ..estimate import Estimates, SpinEstimate
-from ..peaks import PeakParams, main_block, unwrap_full_turn
+from ..peaks import PeakParams, block_gap_s, main_block, unwrap_full_turn
 from .base import Method, new_estimate, spin_views
 
 SPEED_OF_LIGHT_M_S = 299_792_458.0
@@ -115,7 +115,7 @@ class WangMethod(Method):
                 if idx.size < o.peaks.min_reads:
                     tag.flag("too_few_reads", f"spin {spin.id}: {idx.size} reads")
                     continue
-                gap_s = o.peaks.gap_deg / math.degrees(spin.rate_rad_s)
+                gap_s = block_gap_s(spin, o.peaks, reads.t_s[idx])
                 t_u, _ = unwrap_full_turn(reads.t_s[idx], spin, reads.rssi_dbm[idx], gap_s)
                 order = np.argsort(t_u, kind="stable")
                 idx, t_u = idx[order], t_u[order]
