@@ -198,16 +198,21 @@ def _plots(out: Path, cdfs: dict[str, dict[str, Errors]], sweeps: dict[str, list
 
     files = []
     for scene_name, by_method in cdfs.items():
-        fig, ax = plt.subplots(figsize=(6, 4))
-        for m, e in by_method.items():
+        fig, ax = plt.subplots(figsize=(6.4, 4))
+        # the 3-D variants are `paper` itself on 2-D tags: drawn only where they differ
+        shown = {m: e for m, e in by_method.items()
+                 if not (m.startswith("paper-3d") and e.position_m == by_method["paper"].position_m)}
+        for m, e in shown.items():
             x = np.sort(np.asarray(e.position_m)) * 100
             if x.size:
                 ax.step(x, np.arange(1, x.size + 1) / max(e.total, 1), where="post", label=m)
         for (s, m), ref in PAPER.items():
             if s == scene_name:
-                ax.axvline(ref["mean"] * 100, ls="--", c="k", lw=0.8, label=f"{m}: paper mean")
-        ax.set(xlabel="position error (cm)", ylabel="fraction of targets (failed = never)",
-               title=f"{scene_name}: error CDF", xlim=(0, None), ylim=(0, 1))
+                ax.axvline(ref["mean"] * 100, ls="--", c="k", lw=0.8, label=f"{m}: mean in its paper")
+        p90s = [np.percentile(e.position_m, 90) * 100 for e in shown.values() if e.position_m]
+        ax.set(xlabel="position error (cm)", ylabel="fraction of targets (not located: never)",
+               title=f"{scene_name}: error CDF over all seeds", ylim=(0, 1),
+               xlim=(0, min(300, 1.15 * max(p90s))) if p90s else (0, 100))
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
         f = out / f"cdf-{scene_name}.png"
@@ -219,17 +224,29 @@ def _plots(out: Path, cdfs: dict[str, dict[str, Errors]], sweeps: dict[str, list
     labels = {"spacing": ("tag spacing (cm)", "Fig. 18"),
               "distance": ("antenna-shelf distance (cm)", "Fig. 19"),
               "references": ("reference pair", "Fig. 20"), "speed": ("rotation speed (deg/s)", "§6.4.5")}
+    # What the paper's text says of each trend (its figures are not in the text we have).
+    paper_points = {"spacing": ([5, 25, 30], [14.24, 7.0, 7.0]), "speed": ([3, 4, 6], [9.34, 9.34, 9.34])}
     for ax, (key, rows) in zip(axes.ravel(), sweeps.items(), strict=False):
         xl, fig_name = labels[key]
         y = [100 * r["mean"] for r in rows]
+        med = [100 * r["median"] for r in rows]
         if key == "references":
-            ax.bar(range(len(rows)), y)
-            ax.set_xticks(range(len(rows)), [r["value"] for r in rows], rotation=30, fontsize=7, ha="right")
+            ax.bar(range(len(rows)), np.nan_to_num(y), label="mean")
+            ax.plot(range(len(rows)), med, "ko", label="median")
+            for i, r in enumerate(rows):
+                ax.text(i, 1, f"{r['total'] - r['failed']}/{r['total']}", ha="center", fontsize=7,
+                        color="white" if math.isfinite(y[i]) and y[i] > 5 else "k")
+            ax.set_xticks(range(len(rows)), [r["value"].replace(" + ", "\n+ ") for r in rows],
+                          fontsize=7)
         else:
             x = [r["value"] * (100 if key != "speed" else 1) for r in rows]
-            ax.plot(x, y, "o-")
-        ax.set(xlabel=xl, ylabel="mean error (cm)", title=f"{fig_name}: {key}")
+            ax.plot(x, y, "o-", label="mean (ours)")
+            ax.plot(x, med, "s--", ms=4, label="median (ours)")
+            if key in paper_points:
+                ax.plot(*paper_points[key], "k^", label="paper (text)")
+        ax.set(xlabel=xl, ylabel="position error (cm)", title=f"{fig_name}: {key}", ylim=(0, None))
         ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "sweeps.png", dpi=110)
     plt.close(fig)
