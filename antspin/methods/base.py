@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -10,10 +11,11 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from .. import geometry as geo
 from ..capture import Capture
-from ..estimate import Estimates, TagEstimate
+from ..estimate import Estimates, SpinEstimate, TagEstimate
 from ..rotation import Rotation
-from ..scene import Antenna, Spin, Tag
+from ..scene import Antenna, Plane, Spin, Tag
 
 
 @dataclass
@@ -45,6 +47,20 @@ def spin_views(capture: Capture) -> Iterator[SpinView]:
 
 def new_estimate(tag: Tag) -> TagEstimate:
     return TagEstimate(epc=tag.epc, role=tag.role, truth_m=tag.position_m, plane=tag.plane)
+
+
+def fix_on_plane(tag: TagEstimate, est: SpinEstimate, antenna: Antenna, plane: Plane,
+                 branch: str) -> np.ndarray | None:
+    """One spin's 2-D position (generalised Eq. 15) from its bearing and distance, raising
+    the tag's flags when the ray misses the plane or the distance falls short of it."""
+    origin = antenna.phase_centre_m(est.bearing_rad)
+    fix = geo.locate_on_plane(origin, est.bearing_rad, est.distance_m, plane, branch)
+    est.details["theta_deg"] = math.degrees(fix.theta_rad)
+    if fix.position_m is None:
+        tag.flag("bearing_misses_plane", f"spin {est.spin}: {fix.reason}")
+    elif fix.short:
+        tag.flag("distance_short", f"spin {est.spin}: {fix.reason}")
+    return fix.position_m
 
 
 class Method(ABC):

@@ -23,7 +23,7 @@ from ..pathloss import distance_from_references, path_loss_exponent
 from ..peaks import PeakParams, fit_peak
 from ..rotation import Rotation, wrap_pi
 from ..scene import Antenna, Plane, Scene, Tag
-from .base import Method, SpinView, new_estimate, spin_views
+from .base import Method, SpinView, fix_on_plane, new_estimate, spin_views
 
 
 def rotation_angle(t_tag_s: float, t_start_s: float, t_end_s: float,
@@ -186,20 +186,10 @@ class PaperMethod(Method):
 
     def locate_2d(self, tag: TagEstimate, plane: Plane, views: dict[str, SpinView]) -> None:
         """Eq. 15 (generalised) from every spin with a bearing and a distance; mean."""
-        fixes = []
-        for sid, est in tag.spins.items():
-            if est.bearing_rad is None or est.distance_m is None:
-                continue
-            origin = views[sid].antenna.phase_centre_m(est.bearing_rad)
-            fix = geo.locate_on_plane(origin, est.bearing_rad, est.distance_m, plane,
-                                      self.options.branch)
-            est.details["theta_deg"] = math.degrees(fix.theta_rad)
-            if fix.position_m is None:
-                tag.flag("bearing_misses_plane", f"spin {sid}: {fix.reason}")
-                continue
-            if fix.short:
-                tag.flag("distance_short", f"spin {sid}: {fix.reason}")
-            fixes.append(fix.position_m)
+        fixes = [fix_on_plane(tag, est, views[sid].antenna, plane, self.options.branch)
+                 for sid, est in tag.spins.items()
+                 if est.bearing_rad is not None and est.distance_m is not None]
+        fixes = [f for f in fixes if f is not None]
         if fixes:
             tag.position_m = np.mean(fixes, axis=0)
 

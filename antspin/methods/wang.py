@@ -19,9 +19,10 @@ import numpy as np
 
 from .. import geometry as geo
 from ..capture import Capture
-from ..estimate import Estimates, SpinEstimate
+from ..estimate import Estimates, SpinEstimate, TagEstimate
 from ..peaks import PeakParams, block_gap_s, main_block, unwrap_full_turn
-from .base import Method, new_estimate, spin_views
+from ..reads import Reads
+from .base import Method, SpinView, fix_on_plane, new_estimate, spin_views
 
 SPEED_OF_LIGHT_M_S = 299_792_458.0
 
@@ -98,6 +99,65 @@ class WangMethod(Method):
     reference = "Wang, Wang, Guan, An Indoor Localization System Based On Backscatter RFID Tag"
     Options = WangOptions
 
+    def bearing(self, tag: TagEstimate, est: SpinEstimate, view: SpinView, reads: Reads,
+                idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """§II in one spin: theta_e from the zone, theta_max within theta_e ± 15 deg.
+
+        Returns the reads (time-ordered, unwrapped across a 360-degree spin's start), their
+        progress angles and the zone's mask, for the range step; None when it fails."""
+        o, spin = self.options, view.spin
+        if idx.size < o.peaks.min_reads:
+            tag.flag("too_few_reads", f"spin {spin.id}: {idx.size} reads")
+            return None
+        gap_s = block_gap_s(spin, o.peaks, reads.t_s[idx])
+        t_u, _ = unwrap_full_turn(reads.t_s[idx], spin, reads.rssi_dbm[idx], gap_s)
+        order = np.argsort(t_u, kind="stable")
+        idx, t_u = idx[order], t_u[order]
+        zone = main_block(t_u, gap_s)
+        # Progress at the unwrapped times: reads moved one turn continue past the sweep.
+        moved = t_u > spin.t_end_s
+        theta = np.asarray(view.rotation.progress_rad(np.where(moved, t_u - spin.duration_s, t_u)),
+                           dtype=float)
+        theta = np.where(moved, theta + spin.sweep_rad, theta)
+        tz, rz = theta[zone], reads.rssi_dbm[idx][zone]
+        theta_e = zone_bearing(float(tz[0]), float(tz[-1]))
+        theta_max = max_rss_bearing(tz, rz, theta_e, math.radians(o.zone_half_width_deg))
+        if theta_max is None:
+            tag.flag("no_peak", f"spin {spin.id}: no reads within ±{o.zone_half_width_deg} deg "
+                     "of the zone's middle")
+            return None
+        start, sign = view.rotation.start_azimuth_rad, spin.direction
+        est.bearing_rad = start + sign * theta_max
+        est.peak_rssi_dbm = float(rz.max())
+        est.peak_t_s = float(view.rotation.time_at_progress(theta_max % (2 * math.pi)))
+        est.details.update(theta_in_deg=math.degrees(start + sign * tz[0]),
+                           theta_out_deg=math.degrees(start + sign * tz[-1]),
+                           theta_e_deg=math.degrees(start + sign * theta_e),
+                           theta_max_deg=math.degrees(est.bearing_rad))
+        return idx, theta, zone & (np.abs(theta - theta_max) <= math.radians(o.facing_deg))
+
+    def range(self, tag: TagEstimate, est: SpinEstimate, reads: Reads, idx: np.ndarray,
+              facing: np.ndarray) -> float | None:
+        """§III-C/D: Eq. 11–13 on the reads facing the tag, the widest usable carrier pair."""
+        phase, chan = reads.phase_rad[idx][facing], reads.channel_mhz[idx][facing]
+        if np.all(np.isnan(phase)):
+            tag.flag("no_phase", f"spin {est.spin}: the reads carry no phase")
+            return None
+        if np.all(np.isnan(chan)):
+            tag.flag("no_channel", f"spin {est.spin}: the reads carry no channel_mhz")
+            return None
+        ok = ~np.isnan(phase) & ~np.isnan(chan)
+        phase, chan = phase[ok], chan[ok]
+        pair = choose_frequency_pair(chan, self.options.max_range_m)
+        if pair is None:
+            tag.flag("single_channel", f"spin {est.spin}: carriers {sorted(set(np.round(chan, 3)))}"
+                     f" MHz within ±{self.options.facing_deg} deg")
+            return None
+        f0, f1 = pair
+        ph0, ph1 = circular_mean(phase[chan == f0]), circular_mean(phase[chan == f1])
+        est.details.update(f0_mhz=f0, f1_mhz=f1, phase0_rad=ph0, phase1_rad=ph1)
+        return dual_frequency_range(ph0, ph1, f0 * 1e6, f1 * 1e6)
+
     def locate(self, capture: Capture) -> Estimates:
         o, reads, scene = self.options, capture.reads, capture.scene
         views = list(spin_views(capture))
@@ -106,72 +166,21 @@ class WangMethod(Method):
             tag = new_estimate(target)
             fixes = []
             for view in views:
-                idx = view.reads.get(target.epc)
-                if idx is None:
+                if target.epc not in view.reads:
                     continue
-                spin = view.spin
-                est = SpinEstimate(spin=spin.id)
-                tag.spins[spin.id] = est
-                if idx.size < o.peaks.min_reads:
-                    tag.flag("too_few_reads", f"spin {spin.id}: {idx.size} reads")
+                est = tag.spins[view.spin.id] = SpinEstimate(spin=view.spin.id)
+                zone = self.bearing(tag, est, view, reads, view.reads[target.epc])
+                if zone is None:
                     continue
-                gap_s = block_gap_s(spin, o.peaks, reads.t_s[idx])
-                t_u, _ = unwrap_full_turn(reads.t_s[idx], spin, reads.rssi_dbm[idx], gap_s)
-                order = np.argsort(t_u, kind="stable")
-                idx, t_u = idx[order], t_u[order]
-                block = main_block(t_u, gap_s)
-                # Progress at the unwrapped times: reads moved one turn continue past the sweep.
-                moved = t_u > spin.t_end_s
-                theta = np.asarray(view.rotation.progress_rad(
-                    np.where(moved, t_u - spin.duration_s, t_u)), dtype=float)
-                theta = np.where(moved, theta + spin.sweep_rad, theta)
-                tb, rb = theta[block], reads.rssi_dbm[idx][block]
-                theta_e = zone_bearing(float(tb[0]), float(tb[-1]))
-                theta_max = max_rss_bearing(tb, rb, theta_e, math.radians(o.zone_half_width_deg))
-                if theta_max is None:
-                    tag.flag("no_peak", f"spin {spin.id}: no reads within ±"
-                             f"{o.zone_half_width_deg} deg of the zone's middle")
+                est.distance_m = self.range(tag, est, reads, zone[0], zone[2])
+                if est.distance_m is None:
                     continue
-                start = view.rotation.start_azimuth_rad
-                est.bearing_rad = start + spin.direction * theta_max
-                est.peak_rssi_dbm = float(rb.max())
-                est.peak_t_s = float(view.rotation.time_at_progress(theta_max % (2 * math.pi)))
-                est.details.update(theta_in_deg=math.degrees(start + spin.direction * tb[0]),
-                                   theta_out_deg=math.degrees(start + spin.direction * tb[-1]),
-                                   theta_e_deg=math.degrees(start + spin.direction * theta_e))
-                # Range from the reads facing the tag.
-                facing = block & (np.abs(theta - theta_max) <= math.radians(o.facing_deg))
-                phase = reads.phase_rad[idx][facing]
-                chan = reads.channel_mhz[idx][facing]
-                if np.all(np.isnan(phase)):
-                    tag.flag("no_phase", f"spin {spin.id}: the reads carry no phase")
-                    continue
-                if np.all(np.isnan(chan)):
-                    tag.flag("no_channel", f"spin {spin.id}: the reads carry no channel_mhz")
-                    continue
-                ok = ~np.isnan(phase) & ~np.isnan(chan)
-                pair = choose_frequency_pair(chan[ok], o.max_range_m)
-                if pair is None:
-                    tag.flag("single_channel", f"spin {spin.id}: carriers "
-                             f"{sorted(set(np.round(chan[ok], 3)))} MHz within ±{o.facing_deg} deg")
-                    continue
-                f0, f1 = pair
-                ph0 = circular_mean(phase[ok][chan[ok] == f0])
-                ph1 = circular_mean(phase[ok][chan[ok] == f1])
-                est.distance_m = dual_frequency_range(ph0, ph1, f0 * 1e6, f1 * 1e6)
-                est.details.update(f0_mhz=f0, f1_mhz=f1, phase0_rad=ph0, phase1_rad=ph1)
-                origin = view.antenna.phase_centre_m(est.bearing_rad)
                 if target.plane is not None:
-                    fix = geo.locate_on_plane(origin, est.bearing_rad, est.distance_m,
-                                              scene.plane(target.plane), o.branch)
-                    if fix.position_m is None:
-                        tag.flag("bearing_misses_plane", f"spin {spin.id}: {fix.reason}")
-                        continue
-                    if fix.short:
-                        tag.flag("distance_short", f"spin {spin.id}: {fix.reason}")
-                    fixes.append(fix.position_m)
-                else:
+                    fixes.append(fix_on_plane(tag, est, view.antenna, scene.plane(target.plane), o.branch))
+                else:  # Wang's own case: the tag at the antenna's height
+                    origin = view.antenna.phase_centre_m(est.bearing_rad)
                     fixes.append(origin + est.distance_m * geo.horizontal(est.bearing_rad))
+            fixes = [f for f in fixes if f is not None]
             if not tag.spins:
                 tag.flag("not_read", "no reads in any spin")
             if fixes:
