@@ -94,6 +94,11 @@ def bench_throughput(repeat: int = 3) -> str:
         method = get_method(name)
         dt = _best_of(lambda m=method: m.locate(loaded), repeat)
         lines.append(f"| locate `{name}` | {dt:.3f} | {n / dt:,.0f} |")
+    big = throughput_capture(n_tags=2000)
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = write_capture(Path(tmp) / "big", big)
+        dt = _best_of(lambda: read_capture(folder), repeat)
+        lines.append(f"| load capture, {len(big.reads):,} reads | {dt:.3f} | {len(big.reads) / dt:,.0f} |")
     return "\n".join(lines)
 
 
