@@ -1,9 +1,12 @@
 """Locating during a spin: reads arrive as a stream, estimates as the beam passes each tag.
 
 `LiveLocator` keeps every read fed to it. A target is *passed* in a spin once the beam has
-turned the block gap + ``window_deg`` beyond the tag's strongest read with no read for
-the block gap (`antspin.peaks.block_gap_s`: the §5.2 block and window are then
-complete), or once the spin has ended.
+turned the block gap + ``window_deg`` beyond the tag's strongest read (the §5.2 window is
+then complete) and no read has come within ``passed_drop_db`` of that strongest one for
+a block gap (`antspin.peaks.block_gap_s`): the beam's half-power edge has moved off the
+tag. Silence is not required, since back lobe and reflections keep a tag faintly read
+all the way round; and a strongest read so far from the back lobe does not pass, since
+reads stay near it until the main lobe comes. A spin that has ended has passed all.
 A target is located when it is passed in every spin and its reference tags are passed
 too; the method then runs on that tag alone. A tag read again later (a 360-degree spin
 comes back round to where it started; a reference seen once more) is located anew at
@@ -34,11 +37,18 @@ class _Seen:
     last_t_s: float = -math.inf
     best_t_s: float = math.nan
     best_rssi_dbm: float = -math.inf
+    strong_t_s: float = -math.inf  # the last read within passed_drop_db of the best so far
 
 
 class LiveLocator:
-    def __init__(self, scene: Scene, method: str = "paper", **options):
+    """Feed it read batches; it returns targets as the beam passes them.
+
+    ``passed_drop_db``: 6 dB two-way is the one-way -3 dB edge of the beam.
+    """
+
+    def __init__(self, scene: Scene, method: str = "paper", passed_drop_db: float = 6.0, **options):
         self.scene = scene
+        self.passed_drop_db = passed_drop_db
         self.method = get_method(method, **options)
         self._peaks = getattr(self.method.options, "peaks", None) or PeakParams()
         self._batches: list[Reads] = []
@@ -65,9 +75,14 @@ class LiveLocator:
                     seen = self._seen.setdefault((batch.epcs[e_code], spin.id), _Seen())
                     seen.first_t_s = min(seen.first_t_s, float(batch.t_s[k[0]]))
                     seen.last_t_s = max(seen.last_t_s, float(batch.t_s[k[-1]]))
-                    j = k[int(np.argmax(batch.rssi_dbm[k]))]
-                    if batch.rssi_dbm[j] > seen.best_rssi_dbm:
-                        seen.best_rssi_dbm, seen.best_t_s = float(batch.rssi_dbm[j]), float(batch.t_s[j])
+                    rssi = batch.rssi_dbm[k]
+                    running = np.maximum.accumulate(np.maximum(rssi, seen.best_rssi_dbm))
+                    strong = np.flatnonzero(rssi >= running - self.passed_drop_db)
+                    if strong.size:
+                        seen.strong_t_s = max(seen.strong_t_s, float(batch.t_s[k[strong[-1]]]))
+                    j = int(np.argmax(rssi))
+                    if rssi[j] > seen.best_rssi_dbm:
+                        seen.best_rssi_dbm, seen.best_t_s = float(rssi[j]), float(batch.t_s[k[j]])
 
     def _passed(self, epc: str, spin: Spin) -> bool:
         """Has the beam finished with ``epc`` in ``spin``?"""
@@ -80,7 +95,7 @@ class LiveLocator:
             return False  # may still come into view
         gap_s = block_gap_s(spin, self._peaks)
         window_s = self._peaks.window_deg / math.degrees(spin.rate_rad_s)
-        return (self.now_s - seen.last_t_s > gap_s
+        return (self.now_s - seen.strong_t_s > gap_s
                 and self.now_s - seen.best_t_s > gap_s + window_s)
 
     def _ready(self, epc: str) -> bool:

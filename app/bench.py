@@ -1,7 +1,9 @@
-"""Benchmarks: ``make bench`` (``antspin bench [throughput|accuracy|all]``).
+"""Benchmarks: ``make bench`` (``antspin bench [throughput|viewer|accuracy|all]``).
 
 Throughput: load and locate a 1,000-tag x 500-read capture (reads/s per method), kept in
-``reports/bench-throughput.md``. Accuracy: `app.accuracy`, kept in ``reports/accuracy.md``.
+``reports/bench-throughput.md``. Viewer: Rerun logging time of that capture and the live
+read-to-screen latency, ``reports/bench-viewer.md``. Accuracy: `app.accuracy`, kept in
+``reports/accuracy.md``.
 The README quotes both with the machine they were measured on.
 """
 
@@ -110,6 +112,14 @@ def run(what: str = "all", repeat: int = 3, seeds: int = 10, sweep_seeds: int = 
         print(text)
         (out / "bench-throughput.md").write_text(text + "\n", encoding="utf-8")
         print(f"\nwritten to {out / 'bench-throughput.md'}\n")
+    if what in ("viewer", "all"):
+        from .viewer.live import bench_live
+        from .viewer.rerun_view import bench_rerun
+
+        text = bench_rerun() + "\n\n" + bench_live(seconds=70.0, speed=2.0)
+        print(text)
+        (out / "bench-viewer.md").write_text(text + "\n", encoding="utf-8")
+        print(f"\nwritten to {out / 'bench-viewer.md'}\n")
     if what in ("accuracy", "all"):
         from .accuracy import bench_accuracy
 
@@ -118,7 +128,7 @@ def run(what: str = "all", repeat: int = 3, seeds: int = 10, sweep_seeds: int = 
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("what", nargs="?", default="all", choices=["throughput", "accuracy", "all"])
+    p.add_argument("what", nargs="?", default="all", choices=["throughput", "viewer", "accuracy", "all"])
     p.add_argument("--repeat", type=int, default=3, help="throughput: best of N (default 3)")
     p.add_argument("--seeds", type=int, default=10, help="accuracy: seeds per scene (default 10)")
     p.add_argument("--sweep-seeds", type=int, default=5, help="accuracy: seeds per sweep point")

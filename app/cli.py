@@ -2,7 +2,9 @@
 
     antspin locate CAPTURE [--method NAME] [--json FILE|-] [--csv FILE]
     antspin simulate SCENE --seed N --out CAPTURE [--set NAME=VALUE ...]
-    antspin bench [throughput|accuracy|all]
+    antspin view CAPTURE|SCENE [--save F.rrd | --serve | --connect]    (app/viewer)
+    antspin studio [--port N]                                         (app/viewer)
+    antspin bench [throughput|viewer|accuracy|all]
     antspin methods
 
 Exit status: 0 when the capture was read (even if some tags could not be located),
@@ -178,6 +180,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench.add_arguments(ben)
     ben.set_defaults(func=lambda a: bench.run(a.what, a.repeat, a.seeds, a.sweep_seeds, a.out) or 0)
+
+    from .viewer.cli import register as register_viewers
+
+    register_viewers(sub)
 
     met = sub.add_parser("methods", help="list the localization methods")
     met.set_defaults(func=cmd_methods)

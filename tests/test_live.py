@@ -49,3 +49,25 @@ def test_feed_single_reads_and_concat():
     assert len(merged) == 200 and np.all(np.diff(merged.t_s) >= 0)
     both = concat_reads([r.take(slice(0, 10)), r.take(slice(10, 20))])
     assert both.epcs == r.epcs or set(both.epcs) <= set(r.epcs)
+
+
+def test_live_on_the_simulator_locates_during_the_spin():
+    # the simulated reader keeps reading tags faintly all round (back lobe, reflections):
+    # tags must still be located as the beam passes, not only when the spin ends
+    from antspin.sim import load_scene, simulate, stream
+
+    scene, params = load_scene("assets/scenes/paper-2d.json")
+    live = LiveLocator(scene)
+    when = {}
+    for batch in stream(scene, params, seed=1, batch_s=0.5):
+        for t in live.feed(batch):
+            when[t.epc] = live.now_s
+    offline = {t.epc: t.position_m for t in get_method("paper").locate(
+        simulate(scene, params, seed=1)).tags}
+    final = live.finish()
+    end = scene.spins[0].t_end_s
+    # each array as soon as the beam is past its last reference: front ~54 s, back ~114 s
+    assert sum(w < end - 2 for w in when.values()) >= 0.75 * len(scene.targets), when
+    assert min(when.values()) < 60
+    for t in final.tags:
+        assert t.position_m == pytest.approx(offline[t.epc], abs=1e-9)

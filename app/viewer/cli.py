@@ -1,0 +1,204 @@
+"""``antspin view`` (Rerun) and ``antspin studio`` (Viser): argument parsing and entry points.
+
+    antspin view CAPTURE|SCENE.json [--method NAME] [--tag EPC]
+                 [--save FILE.rrd | --serve [--web-port N] [--grpc-port N] | --connect [ADDR]]
+                 [--seed N] [--speed X]
+    antspin studio [--port N] [--host 127.0.0.1] [--capture DIR | --scene FILE] [--method NAME]
+
+``app/cli.py`` calls `register(subparsers)`. Rerun and Viser are imported inside the
+commands, so the engine's command line works without them installed.
+
+``view`` output, as Rerun's own tools do it: ``--save`` writes a .rrd; ``--serve`` hosts
+the web viewer (HTTP + gRPC, both on 127.0.0.1) and prints its address; ``--connect``
+sends to a running viewer (default ``rerun+http://127.0.0.1:9876/proxy``; a bare port
+number works too); with none of them a native viewer is spawned when a display exists,
+else the recording is saved to ``NAME.rrd`` and the command says where. A scene file
+(``assets/scenes/*.json``) is spun live: simulated, streamed to the viewer as the reads
+arrive, each tag located as soon as the beam has passed it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+DEFAULT_CONNECT = "rerun+http://127.0.0.1:9876/proxy"
+
+
+def _methods() -> list[str]:
+    from antspin.methods import METHODS
+
+    return list(METHODS)
+
+
+def register(subparsers) -> None:
+    """Add ``view`` and ``studio`` to an argparse subparsers object."""
+    view = subparsers.add_parser(
+        "view", help="show a capture (or spin a scene live) in the Rerun viewer",
+        description="Show a capture and its estimates in Rerun, or spin a scene file live.")
+    view.add_argument("capture", type=Path,
+                      help="capture folder, or a scene .json to spin live (simulated)")
+    view.add_argument("--method", default="paper", choices=_methods(),
+                      help="localization method (default: paper)")
+    view.add_argument("--tag", metavar="EPC",
+                      help="whose trace the default layout shows (default: the worst-located tag)")
+    out = view.add_mutually_exclusive_group()
+    out.add_argument("--save", metavar="FILE.rrd", type=Path, help="write a .rrd file instead of viewing")
+    out.add_argument("--serve", action="store_true", help="host the web viewer on 127.0.0.1 and wait")
+    out.add_argument("--connect", nargs="?", const=DEFAULT_CONNECT, metavar="ADDR",
+                     help=f"send to a running viewer (default {DEFAULT_CONNECT}; a port number works)")
+    view.add_argument("--web-port", type=int,
+                      help="with --serve: HTTP port of the web viewer (default: a free one)")
+    view.add_argument("--grpc-port", type=int, help="with --serve: gRPC port (default: free)")
+    view.add_argument("--live", action="store_true",
+                      help="replay a capture as if live (reads streamed, tags located as the beam passes)")
+    view.add_argument("--seed", type=int, default=1, help="live spin: simulator seed (default 1)")
+    view.add_argument("--speed", type=float, default=8.0,
+                      help="live spin: x real time (default 8; 0 = as fast as possible)")
+    view.set_defaults(func=cmd_view)
+
+    studio = subparsers.add_parser(
+        "studio", help="the interactive studio (web app, Viser)",
+        description="Place antennas and reference tags, spin, and inspect every tag (web app).")
+    studio.add_argument("--port", type=int, default=8080, help="HTTP port (default 8080)")
+    studio.add_argument("--host", default="127.0.0.1",
+                        help="address to listen on (default 127.0.0.1: this machine only)")
+    src = studio.add_mutually_exclusive_group()
+    src.add_argument("--capture", type=Path, help="open this capture folder")
+    src.add_argument("--scene", type=Path, help="open this scene file (default: assets/scenes/paper-2d.json)")
+    studio.add_argument("--method", default="paper", choices=_methods())
+    studio.set_defaults(func=cmd_studio)
+
+
+def _need(module: str, package: str) -> bool:
+    try:
+        __import__(module)
+    except ImportError:
+        print(f"antspin: error: this command needs {package} (pip install '{package}')", file=sys.stderr)
+        return False
+    return True
+
+
+def _connect_url(addr: str) -> str:
+    if addr.isdigit():
+        return f"rerun+http://127.0.0.1:{addr}/proxy"
+    return addr
+
+
+def _is_scene_file(path: Path) -> bool:
+    return path.is_file() and path.suffix == ".json"
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    if not _need("rerun", "rerun-sdk[catalog]"):
+        return 2
+    import rerun as rr  # noqa: F401
+
+    from antspin.capture import Capture, read_capture
+    from antspin.methods import get_method
+    from antspin.reads import Reads
+
+    from . import rerun_view as rv
+    from . import sinks
+
+    simulate = _is_scene_file(args.capture)
+    live = simulate or args.live
+    if simulate:
+        from antspin.sim import load_scene
+
+        scene, params = load_scene(args.capture)
+        capture, estimates = Capture(scene, Reads.empty()), None
+        name = args.capture.stem
+    else:
+        capture = read_capture(args.capture)
+        for w in capture.warnings:
+            print(f"warning: {w}", file=sys.stderr)
+        estimates = None if live else get_method(args.method).locate(capture)
+        name = capture.path.name if capture.path else "capture"
+    blueprint = rv.blueprint(Capture(capture.scene, Reads.empty()) if live else capture, estimates, args.tag)
+    rec = rv.new_recording()
+    server = None
+    if args.save:
+        rec.save(str(args.save), default_blueprint=blueprint)
+        where = f"saved {args.save}  (open it with: rerun {args.save})"
+    elif args.serve:
+        server = sinks.serve_web(args.grpc_port, args.web_port)
+        rec.connect_grpc(server.url, default_blueprint=blueprint)
+        print(f"Rerun web viewer: {server.web_url}", flush=True)
+        where = f"serving at {server.web_url} (Ctrl-C to stop)"
+    elif args.connect:
+        rec.connect_grpc(_connect_url(args.connect), default_blueprint=blueprint)
+        where = f"sent to {_connect_url(args.connect)}"
+    elif sinks.has_display():
+        viewer = sinks.spawn_native()
+        rec.connect_grpc(viewer.url, default_blueprint=blueprint)
+        where = f"sent to the Rerun viewer (pid {viewer.proc.pid}, {viewer.url})"
+    else:
+        out = Path.cwd() / f"{name}.rrd"
+        rec.save(str(out), default_blueprint=blueprint)
+        where = (f"no display: saved {out}\n  view it with `rerun {out}` on a machine with a display, "
+                 f"or `antspin view {args.capture} --serve` for the web viewer")
+    try:
+        if live:
+            from .live import LiveSpin, log_live, replay
+
+            speed = args.speed if args.speed > 0 else float("inf")
+            if simulate:
+                spin = LiveSpin(scene, params, seed=args.seed, method=args.method, speed=speed)
+            else:
+                spin = replay(capture, args.method, speed)
+            verb = "spinning" if simulate else "replaying"
+            print(f"{verb} {args.capture.name} live at {args.speed:g}x ...", flush=True)
+            stats = log_live(rec, spin)
+            s = stats.summary()
+            print(f"{s['reads']:,} reads, {s['located']} tags located ({s['located_live']} while the antenna "
+                  f"turned); read-to-log latency median {s['latency_p50_ms']:.0f} ms, "
+                  f"max {s['latency_max_ms']:.0f} ms")
+        else:
+            timings = rv.log_capture(rec, capture, estimates)
+            from .model import summary_line
+
+            print(f"{name}: {len(capture.reads):,} reads, method {estimates.method}: "
+                  f"{summary_line(estimates)} (logged in {timings['total']:.2f} s)")
+        rec.flush()
+        print(where, flush=True)
+        if server is not None:
+            while server.alive():
+                time.sleep(0.5)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        rec.flush()
+        if server is not None:
+            server.stop()
+    return 0
+
+
+def cmd_studio(args: argparse.Namespace) -> int:
+    if not _need("viser", "viser"):
+        return 2
+    from .studio import serve
+
+    return serve(args.host, args.port, capture=str(args.capture) if args.capture else None,
+                 scene=str(args.scene) if args.scene else None, method=args.method)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Stand-alone entry (``python -m app.viewer.cli view ...``) until app/cli.py registers us."""
+    p = argparse.ArgumentParser(prog="antspin")
+    sub = p.add_subparsers(dest="command", required=True)
+    register(sub)
+    args = p.parse_args(argv)
+    from antspin.capture import CaptureError
+
+    try:
+        return args.func(args)
+    except (CaptureError, OSError, ValueError) as e:
+        print(f"antspin: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

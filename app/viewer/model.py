@@ -1,0 +1,605 @@
+"""What both viewers draw, computed once with numpy: no Rerun or Viser in here.
+
+- `beam_lobe`: the antenna's one-way power pattern cos^q(az) cos^q(el) as a surface
+  (radius proportional to the linear gain; q from the beamwidth, default 70 deg).
+- `antenna_track`: each antenna's boresight azimuth over the capture clock.
+- `quality` / `QUALITY`: the colour class of a located tag (by error where ground truth
+  is known, by flags where not).
+- `reveal_time_s`: when the beam has passed a tag (its estimate appears then).
+- `bearing_rays`: each tag's bearing from each spin, as line segments.
+- `traces`: each tag's RSSI trace in each spin with the §5.2 fit, ready to plot.
+- `tag_report`: the numbers and flags of one tag, as Markdown.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from antspin.capture import Capture
+from antspin.estimate import Estimates, SpinEstimate, TagEstimate
+from antspin.peaks import PeakParams, main_block, unwrap_full_turn
+from antspin.scene import Antenna, Scene
+
+DEFAULT_BEAMWIDTH_DEG = 70.0
+
+# Error classes (metres) and colours.
+GOOD_M = 0.10
+FAIR_M = 0.25
+QUALITY = {
+    "good": ((46, 204, 113), f"error < {GOOD_M * 100:.0f} cm"),
+    "fair": ((241, 196, 15), f"error {GOOD_M * 100:.0f}-{FAIR_M * 100:.0f} cm"),
+    "poor": ((231, 76, 60), f"error > {FAIR_M * 100:.0f} cm"),
+    "ok": ((26, 188, 156), "located, no ground truth, no flags"),
+    "flagged": ((230, 126, 34), "located with flags, no ground truth"),
+    "failed": ((160, 60, 60), "not located"),
+}
+REFERENCE = (120, 130, 255)
+TRUTH = (235, 235, 235)
+BEAM = (64, 170, 255)
+RAY = (110, 190, 255)
+ERROR_LINE = (255, 110, 110)
+READ_FLASH = (255, 230, 90)
+
+# Trace colours.
+TRACE = {
+    "rssi": (140, 140, 150),
+    "kept": (90, 170, 255),
+    "denoised": (255, 165, 40),
+    "fit": (255, 70, 170),
+    "peak": (255, 60, 60),
+    "corrected": (60, 220, 120),
+    "window": (120, 120, 130),
+    "zone": (0, 200, 220),
+    "theta_max": (255, 230, 60),
+}
+
+
+def cos_exponent(beamwidth_rad: float) -> float:
+    """q with cos(beamwidth/2)^q = 1/2: the one-way power pattern's exponent."""
+    return math.log(0.5) / math.log(math.cos(beamwidth_rad / 2))
+
+
+def beamwidth_rad(antenna: Antenna) -> float:
+    return antenna.beamwidth_rad or math.radians(DEFAULT_BEAMWIDTH_DEG)
+
+
+def beam_lobe(beamwidth: float, length_m: float, n_off: int = 28, n_roll: int = 48
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices and triangles of the lobe r = L cos^q(az) cos^q(el), boresight +x, apex at 0.
+
+    Directions are swept by their angle off boresight (0..90 deg) and roll about it; the
+    radius is the linear one-way power gain, so the lobe is half as long at +-beamwidth/2.
+    """
+    q = cos_exponent(beamwidth)
+    off = np.linspace(0, math.pi / 2, n_off) ** 1.0
+    roll = np.linspace(0, 2 * math.pi, n_roll, endpoint=False)
+    o, r = np.meshgrid(off, roll, indexing="ij")
+    d = np.stack([np.cos(o), np.sin(o) * np.cos(r), np.sin(o) * np.sin(r)], axis=-1)
+    az = np.arctan2(d[..., 1], d[..., 0])
+    el = np.arcsin(np.clip(d[..., 2], -1, 1))
+    gain = (np.clip(np.cos(az), 0, 1) ** q) * (np.clip(np.cos(el), 0, 1) ** q)
+    v = (d * (length_m * gain)[..., None]).reshape(-1, 3)
+    faces = []
+    for i in range(n_off - 1):
+        for j in range(n_roll):
+            a, b = i * n_roll + j, i * n_roll + (j + 1) % n_roll
+            c, e = a + n_roll, b + n_roll
+            faces += [[a, c, b], [b, c, e]]
+    return v.astype(np.float32), np.array(faces, dtype=np.uint32)
+
+
+def beam_outline(beamwidth: float, length_m: float, n: int = 64) -> list[np.ndarray]:
+    """The lobe's outline in its horizontal cut, the boresight, and the -3 dB edges
+    (+-beamwidth/2, where the lobe is half as long)."""
+    q = cos_exponent(beamwidth)
+    a = np.linspace(-math.pi / 2, math.pi / 2, n)
+    r = length_m * np.cos(a) ** q
+    horiz = np.stack([r * np.cos(a), r * np.sin(a), np.zeros(n)], axis=1)
+    h = beamwidth / 2
+    edges = [np.array([[0, 0, 0], [0.5 * length_m * math.cos(h), s * 0.5 * length_m * math.sin(h), 0]])
+             for s in (-1, 1)]
+    return [horiz, np.array([[0, 0, 0], [length_m, 0, 0]], dtype=float), *edges]
+
+
+def lobe_length_m(scene: Scene) -> float:
+    """Reaching about as far as the tags: 0.9 x the median antenna-to-tag distance (0.5..3 m)."""
+    d = [np.linalg.norm(t.position_m - a.position_m) for a in scene.antennas for t in scene.tags
+         if t.position_m is not None]
+    return float(np.clip(0.9 * np.median(d), 0.5, 3.0)) if d else 1.0
+
+
+def capture_span_s(capture: Capture) -> tuple[float, float]:
+    spins = capture.scene.spins
+    lo = min([s.t_start_s for s in spins] + ([float(capture.reads.t_s[0])] if len(capture.reads) else []))
+    hi = max([s.t_end_s for s in spins] + ([float(capture.reads.t_s[-1])] if len(capture.reads) else []))
+    return lo, hi
+
+
+def antenna_track(capture: Capture, antenna_id: str, dt_s: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """Times and boresight azimuths (rad, unwrapped) of one antenna over its spins.
+
+    Sampled every ``dt_s`` inside each spin, with one sample at the capture's start so the
+    antenna points at its first spin's start azimuth before that spin begins.
+    """
+    spins = sorted((s for s in capture.scene.spins if s.antenna == antenna_id), key=lambda s: s.t_start_s)
+    if not spins:
+        return np.zeros(1), np.zeros(1)
+    lo, _ = capture_span_s(capture)
+    ts, azs = [], []
+    for s in spins:
+        rot = capture.rotation(s)
+        n = max(2, int(math.ceil(s.duration_s / dt_s)) + 1)
+        t = np.linspace(s.t_start_s, s.t_end_s, n)
+        ts.append(t)
+        azs.append(np.asarray(rot.azimuth_rad(t), dtype=float))
+    t = np.concatenate(ts)
+    az = np.concatenate(azs)
+    if lo < t[0]:
+        t, az = np.concatenate([[lo], t]), np.concatenate([[az[0]], az])
+    return t, az
+
+
+def azimuth_at(capture: Capture, antenna_id: str, t_s: float) -> float:
+    """Boresight azimuth of an antenna at one time (held between and outside its spins)."""
+    t, az = antenna_track(capture, antenna_id, dt_s=1.0)
+    return float(np.interp(t_s, t, az))
+
+
+def yaw_quaternions(az_rad: np.ndarray) -> np.ndarray:
+    """(n, 4) xyzw quaternions of rotations by ``az_rad`` about +z."""
+    half = np.asarray(az_rad, dtype=float) / 2
+    return np.stack([np.zeros_like(half), np.zeros_like(half), np.sin(half), np.cos(half)], axis=1)
+
+
+# ---------------------------------------------------------------------------- tags
+
+
+def quality(tag: TagEstimate) -> str:
+    """The colour class of a tag: good/fair/poor by error, ok/flagged without truth, failed."""
+    if not tag.located:
+        return "failed"
+    err = tag.error_m
+    if err is not None:
+        return "good" if err < GOOD_M else ("fair" if err < FAIR_M else "poor")
+    return "flagged" if tag.flags else "ok"
+
+
+def quality_color(tag: TagEstimate) -> tuple[int, int, int]:
+    return QUALITY[quality(tag)][0]
+
+
+def short_epc(epc: str) -> str:
+    return epc[-4:]
+
+
+def tag_names(scene: Scene) -> dict[str, str]:
+    """Short display names: the last 4 hex digits of the EPC, longer where two tags of the same
+    role on the same plane share them (the full EPC is in each tag's panel)."""
+    groups: dict[tuple, list[str]] = {}
+    for t in scene.tags:
+        groups.setdefault((t.role, t.plane), []).append(t.epc)
+    names = {}
+    for epcs in groups.values():
+        for n in range(4, 33):
+            cut = {e: e[-n:] for e in epcs}
+            if len(set(cut.values())) == len(cut):
+                break
+        names.update(cut)
+    return names
+
+
+def _spin_reveal_s(capture: Capture, est: SpinEstimate) -> float:
+    """When the beam has passed the tag in this spin: the end of its §5.2 window (the fit's
+    data is then complete), else 15 deg past its peak, else the spin's end."""
+    spin = capture.scene.spin(est.spin)
+    fit = est.fit
+    if fit is not None and all(math.isfinite(w) for w in fit.window_s):
+        lo, t = fit.window_s  # unwrapped times: a window wholly past t_end is one turn on
+        if spin.is_full_turn and lo > spin.t_end_s:
+            t -= spin.duration_s
+    elif est.peak_t_s is not None:
+        t = est.peak_t_s + math.radians(15.0) / spin.rate_rad_s
+    else:
+        t = spin.t_end_s
+    return float(min(max(t, spin.t_start_s), spin.t_end_s))
+
+
+def reveal_time_s(capture: Capture, tag: TagEstimate) -> float:
+    """When the beam has passed the tag in every spin that saw it (its estimate appears then)."""
+    times = [_spin_reveal_s(capture, s) for s in tag.spins.values()]
+    if not times:
+        return capture_span_s(capture)[1]
+    return float(max(times))
+
+
+@dataclass
+class Rays:
+    """Bearing rays: horizontal from the antenna's phase centre along the bearing, as far as
+    the estimate (the bearing gives the direction; the distance then gives the height)."""
+
+    spin: list[str] = field(default_factory=list)
+    epc: list[str] = field(default_factory=list)
+    strips: list[np.ndarray] = field(default_factory=list)  # (2, 3): origin, end
+    reveal_s: list[float] = field(default_factory=list)
+
+
+def bearing_rays(capture: Capture, estimates: Estimates, include_references: bool = True) -> Rays:
+    scene = capture.scene
+    rays = Rays()
+    tags = list(estimates.tags) + (list(estimates.references) if include_references else [])
+    for tag in tags:
+        reveal = reveal_time_s(capture, tag)
+        for sid, est in tag.spins.items():
+            if est.bearing_rad is None:
+                continue
+            spin = scene.spin(sid)
+            ant = scene.antenna(spin.antenna)
+            origin = ant.phase_centre_m(est.bearing_rad)
+            u = np.array([math.cos(est.bearing_rad), math.sin(est.bearing_rad), 0.0])
+            if tag.position_m is not None:
+                reach = max(float(np.dot(tag.position_m - origin, u)), 0.05)
+            else:
+                reach = est.distance_m or lobe_length_m(scene)
+            rays.spin.append(sid)
+            rays.epc.append(tag.epc)
+            rays.strips.append(np.stack([origin, origin + reach * u]))
+            rays.reveal_s.append(reveal)
+    return rays
+
+
+# ---------------------------------------------------------------------------- traces
+
+
+@dataclass
+class Trace:
+    """One tag in one spin, ready to plot, on the capture clock.
+
+    A 360-degree spin's fit sees a lobe that straddles the spin's start as one contiguous
+    block (reads before the end continue into those after the start); the plot keeps the
+    capture clock, so the time cursor matches the beam in the 3-D view, and such a lobe's
+    lines are drawn in two pieces (a NaN between them breaks the line).
+    """
+
+    epc: str
+    spin: str
+    t_s: np.ndarray  # every read of the tag in the spin, capture clock, sorted
+    rssi_dbm: np.ndarray
+    kept: np.ndarray  # bool mask over t_s: inside the §5.2 window
+    block: np.ndarray  # bool mask over t_s: the main block
+    denoised_t_s: np.ndarray  # (NaN-separated pieces where the lobe wraps)
+    denoised_dbm: np.ndarray
+    fit_t_s: np.ndarray
+    fit_dbm: np.ndarray
+    window_t_s: np.ndarray  # the window as a bracket: times and levels of a polyline
+    window_dbm: np.ndarray
+    peak: tuple[float, float] | None  # observed (t, dBm)
+    corrected_t_s: float | None  # the peak time after Eq. 9's reference correction
+    phase_rad: np.ndarray
+    channel_mhz: np.ndarray
+    zone_s: tuple[float, float] | None = None  # Wang: interrogation zone entry/exit
+    zone_t_s: np.ndarray | None = None  # ... drawn as a bracket (⊓)
+    zone_dbm: np.ndarray | None = None
+    theta_max_s: float | None = None  # Wang: time of the max-RSS direction
+    flag: str | None = None
+    focus_s: tuple[float, float] | None = None  # where the plot should look (window or block)
+    y_range_dbm: tuple[float, float] | None = None  # RSSI range there, with headroom for a legend
+    fit_on_denoised_dbm: np.ndarray | None = None  # the parabola at denoised_t_s
+
+    @property
+    def span_s(self) -> tuple[float, float]:
+        if self.focus_s is not None:
+            return self.focus_s
+        return float(self.t_s.min()), float(self.t_s.max())
+
+
+def _wrapper(spin):
+    """Unwrapped (fit) time -> capture clock, for a 360-degree spin."""
+    if not spin.is_full_turn:
+        return lambda x: np.asarray(x, dtype=float)
+    t0, turn = spin.t_start_s, spin.duration_s
+    return lambda x: t0 + (np.asarray(x, dtype=float) - t0) % turn
+
+
+def _pieces(t: np.ndarray, y: np.ndarray, wrap) -> tuple[np.ndarray, np.ndarray]:
+    """A polyline in unwrapped time on the capture clock, broken (NaN) where it wraps."""
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    if t.size == 0:
+        return t, y
+    d = wrap(t)
+    jumps = np.flatnonzero(np.diff(d) < 0) + 1
+    if jumps.size == 0:
+        return d, y
+    parts_t, parts_y = [], []
+    for seg_t, seg_y in zip(np.split(d, jumps), np.split(y, jumps), strict=True):
+        parts_t.append(seg_t)
+        parts_y.append(seg_y)
+    # Later pieces come earlier on the clock: order pieces by time, NaN between them.
+    order = np.argsort([p[0] for p in parts_t])
+    out_t, out_y = [], []
+    for k, i in enumerate(order):
+        if k:
+            out_t.append([0.5 * (out_t[-1][-1] + parts_t[i][0])])
+            out_y.append([np.nan])
+        out_t.append(parts_t[i])
+        out_y.append(parts_y[i])
+    return np.concatenate(out_t), np.concatenate(out_y)
+
+
+def _azimuth_time(capture: Capture, spin_id: str, azimuth_deg: float) -> float:
+    spin = capture.scene.spin(spin_id)
+    rot = capture.rotation(spin)
+    return float(rot.time_at_progress(rot.progress_of_azimuth(math.radians(azimuth_deg))))
+
+
+def _bracket(lo: float, hi: float, y_lo: float, y_hi: float, wrap) -> tuple[np.ndarray, np.ndarray]:
+    """A ⊔ from (lo, y_hi) down to y_lo, across to hi and up, in unwrapped time."""
+    t = np.array([lo, lo, *np.linspace(lo, hi, 24)[1:-1], hi, hi])
+    y = np.array([y_hi, y_lo, *np.full(22, y_lo), y_lo, y_hi])
+    return _pieces(t, y, wrap)
+
+
+def spin_trace(capture: Capture, tag: TagEstimate, est: SpinEstimate, reads_idx: np.ndarray | None) -> Trace:
+    """The plot of one tag in one spin: from its `PeakFit` where the method kept one, else
+    from the raw reads (``reads_idx``, the tag's reads in the spin in time order)."""
+    reads = capture.reads
+    spin = capture.scene.spin(est.spin)
+    wrap = _wrapper(spin)
+    fit = est.fit
+    empty = np.zeros(0)
+    window = None
+    if fit is not None and fit.t_s.size:
+        t_u, rssi, kept, block = fit.t_s, fit.rssi_dbm, fit.kept, fit.block
+        tk = np.sort(t_u[kept])
+        dn = fit.denoised_dbm if fit.denoised_dbm.size == tk.size else empty
+        dn_t, dn_y = _pieces(tk, dn, wrap) if dn.size else (empty, empty)
+        fit_dn = (_pieces(tk, fit.curve(tk), wrap)[1] if dn.size and fit.coeffs is not None
+                  else np.full(dn_t.size, np.nan))
+        if all(math.isfinite(w) for w in fit.window_s):
+            window = fit.window_s
+        if fit.coeffs is not None and tk.size:
+            ft = np.linspace(tk[0], tk[-1], 60)
+            fit_t, fit_y = _pieces(ft, fit.curve(ft), wrap)
+        else:
+            fit_t = fit_y = empty
+        peak = None if fit.peak_t_s is None else (float(fit.peak_t_s), float(fit.peak_rssi_dbm))
+        flag = fit.flag
+    else:
+        idx = reads_idx if reads_idx is not None else np.zeros(0, dtype=int)
+        t_u, _ = unwrap_full_turn(reads.t_s[idx], spin)
+        rssi = reads.rssi_dbm[idx]
+        kept = np.zeros(t_u.size, dtype=bool)
+        gap_s = PeakParams().gap_deg / max(math.degrees(spin.rate_rad_s), 1e-9)
+        block = main_block(t_u, gap_s) if t_u.size else kept
+        dn_t = dn_y = fit_t = fit_y = fit_dn = empty
+        flag = est.flags[0] if est.flags else None
+        peak = None
+        if est.peak_t_s is not None and est.peak_rssi_dbm is not None:
+            peak = (float(est.peak_t_s), float(est.peak_rssi_dbm))
+    t = wrap(t_u)
+    corrected = None
+    if peak is not None and "time_correction_s" in est.details:
+        corrected = float(wrap(peak[0] + float(est.details["time_correction_s"])))
+    # fit.t_s is the reads in their original order (only moved one turn): it pairs
+    # element-wise with the spin's read indices.
+    if reads_idx is not None and reads_idx.size == t.size:
+        phase, chan = reads.phase_rad[reads_idx], reads.channel_mhz[reads_idx]
+    else:
+        phase = chan = np.full(t.size, np.nan)
+    core = rssi[kept] if kept.any() else (rssi[block] if block.any() else rssi)
+    y_lo, y_hi = (float(np.min(core)) - 1.5, float(np.max(core)) + 1.0) if core.size else (-80.0, -30.0)
+    win_t, win_y = _bracket(window[0], window[1], y_lo, y_hi, wrap) if window else (empty, empty)
+    zone = theta_max = None
+    d = est.details
+    if "theta_in_deg" in d and "theta_out_deg" in d:
+        zone = (_azimuth_time(capture, est.spin, d["theta_in_deg"]),
+                _azimuth_time(capture, est.spin, d["theta_out_deg"]))
+        theta_max = None if est.peak_t_s is None else float(est.peak_t_s)
+        lo, hi = zone
+        if hi < lo and spin.is_full_turn:
+            hi += spin.duration_s
+        zone_t, zone_y = _bracket(lo, hi, y_hi + 0.5, y_lo - 0.5, wrap)
+    else:
+        zone_t = zone_y = None
+    # Focus: the window (or the zone, or the block) with some margin, on the capture clock.
+    if window is not None:
+        c, h = 0.5 * (window[0] + window[1]), 1.4 * (window[1] - window[0])
+    elif block.any():
+        c, h = 0.5 * (t_u[block].min() + t_u[block].max()), 0.6 * np.ptp(t_u[block]) + 1.0
+    else:
+        c, h = float(np.mean(t_u)) if t_u.size else 0.0, 5.0
+    c = float(wrap(c))
+    focus = (c - h, c + h)
+    seen = rssi[(t >= focus[0]) & (t <= focus[1])]
+    y_range = (float(seen.min()) - 2.0, float(seen.max()) + 0.8 * np.ptp(seen) + 3.0) if seen.size else None
+    return Trace(tag.epc, est.spin, np.asarray(t, float), np.asarray(rssi, float), np.asarray(kept, bool),
+                 np.asarray(block, bool), dn_t, dn_y, fit_t, fit_y, win_t, win_y, peak, corrected,
+                 np.asarray(phase, float), np.asarray(chan, float), zone, zone_t, zone_y, theta_max, flag,
+                 focus, y_range, fit_dn)
+
+
+def spin_read_index(capture: Capture) -> dict[tuple[str, str], np.ndarray]:
+    """Indices of each (epc, spin id)'s reads, in time order."""
+    out = {}
+    groups = capture.reads.group_by_tag_antenna()
+    t_all = capture.reads.t_s
+    for spin in capture.scene.spins:
+        for (epc, antenna), idx in groups.items():
+            if antenna != spin.antenna:
+                continue
+            t = t_all[idx]
+            lo = np.searchsorted(t, spin.t_start_s, side="left")
+            hi = np.searchsorted(t, spin.t_end_s, side="right")
+            if hi > lo:
+                out[(epc, spin.id)] = idx[lo:hi]
+    return out
+
+
+def traces(capture: Capture, estimates: Estimates, index: dict | None = None) -> list[Trace]:
+    """Every tag's trace in every spin (targets and the references the method reports)."""
+    index = spin_read_index(capture) if index is None else index
+    out = []
+    for tag in list(estimates.tags) + list(estimates.references):
+        for sid, est in tag.spins.items():
+            idx = index.get((tag.epc, sid))
+            if idx is None and est.fit is None:
+                continue
+            tr = spin_trace(capture, tag, est, idx)
+            if tr.t_s.size:
+                out.append(tr)
+    return out
+
+
+def reference_traces(capture: Capture, estimates: Estimates, index: dict | None = None) -> list[Trace]:
+    """Raw traces of reference tags the method did not report (so every tag can be inspected)."""
+    index = spin_read_index(capture) if index is None else index
+    reported = {t.epc for t in estimates.references}
+    out = []
+    for ref in capture.scene.references:
+        if ref.epc in reported:
+            continue
+        for spin in capture.scene.spins:
+            idx = index.get((ref.epc, spin.id))
+            if idx is None:
+                continue
+            tag = TagEstimate(ref.epc, role="reference", position_m=ref.position_m, truth_m=ref.position_m)
+            out.append(spin_trace(capture, tag, SpinEstimate(spin=spin.id), idx))
+    return out
+
+
+def raw_traces(capture: Capture, epc: str, index: dict | None = None) -> list[Trace]:
+    """One tag's reads in each spin, without a fit (a tag not located, or not located yet)."""
+    index = spin_read_index(capture) if index is None else index
+    tag = capture.scene.tag(epc)
+    est = TagEstimate(epc, role=tag.role, truth_m=tag.position_m, plane=tag.plane)
+    return [spin_trace(capture, est, SpinEstimate(spin=s.id), index[(epc, s.id)])
+            for s in capture.scene.spins if (epc, s.id) in index]
+
+
+# ---------------------------------------------------------------------------- reports
+
+
+def _cm(x: float | None) -> str:
+    return "–" if x is None or not math.isfinite(x) else f"{100 * x:.1f} cm"
+
+
+def _vec_cm(v) -> str:
+    return "–" if v is None else "(" + ", ".join(f"{100 * float(c):.1f}" for c in v) + ") cm"
+
+
+def tag_report(tag: TagEstimate, method: str = "", pending: bool = False) -> str:
+    """The numbers and flags of one tag, as Markdown (shown beside its trace). ``pending``:
+    the spin is still running (or was stopped) and this tag is not located yet."""
+    q = quality(tag)
+    state = "**not located yet**" if pending else f"**{q}** ({QUALITY[q][1]})"
+    if tag.role == "reference" and not tag.spins:
+        state = "reference (known position)"
+    lines = [f"### {tag.epc}", "",
+             f"**{tag.role}**{' on plane ' + tag.plane if tag.plane else ''}"
+             f"{' · method ' + method if method else ''} · {state}", "",
+             f"- estimate: {_vec_cm(tag.position_m)}", f"- truth: {_vec_cm(tag.truth_m)}",
+             f"- error: {_cm(tag.error_m)}"]
+    for code in tag.flags:
+        lines.append(f"- ⚠ `{code}`: {tag.reasons.get(code, '')}")
+    for sid, s in tag.spins.items():
+        parts = []
+        if s.bearing_rad is not None:
+            parts.append(f"bearing {math.degrees(s.bearing_rad) % 360:.1f}°")
+        if s.distance_m is not None:
+            parts.append(f"distance {_cm(s.distance_m)}")
+        if s.peak_t_s is not None:
+            parts.append(f"peak {s.peak_t_s:.2f} s")
+        if s.peak_rssi_dbm is not None:
+            parts.append(f"{s.peak_rssi_dbm:.1f} dBm")
+        d = s.details
+        if "time_correction_s" in d:
+            parts.append(f"Eq. 9 correction {d['time_correction_s']:+.2f} s")
+        if "references" in d:
+            parts.append("refs " + ", ".join(short_epc(e) for e in d["references"]))
+        if "path_loss_exponent" in d:
+            parts.append(f"n = {d['path_loss_exponent']:.2f}")
+        if "theta_e_deg" in d:
+            parts.append(f"θ_in {d['theta_in_deg'] % 360:.1f}°, θ_out {d['theta_out_deg'] % 360:.1f}°, "
+                         f"θ_e {d['theta_e_deg'] % 360:.1f}°")
+        if s.fit is not None:
+            parts.append(f"{int(s.fit.kept.sum())}/{s.fit.t_s.size} reads fitted")
+        if s.flags:
+            parts.append("flags " + ", ".join(s.flags))
+        lines.append(f"- spin **{sid}**: " + "; ".join(parts))
+    return "\n".join(lines)
+
+
+def summary_line(estimates: Estimates) -> str:
+    s = estimates.summary()
+    out = f"{s['located']} located, {s['failed']} not located"
+    if "mean_error_m" in s:
+        out += (f" · error mean {100 * s['mean_error_m']:.1f} cm, median {100 * s['median_error_m']:.1f} cm, "
+                f"p90 {100 * s['p90_error_m']:.1f} cm")
+    return out
+
+
+def worst_tag(estimates: Estimates) -> TagEstimate | None:
+    """The tag a reviewer looks at first: the largest error, else the first flagged, else the first."""
+    if not estimates.tags:
+        return None
+    with_err = [t for t in estimates.tags if t.error_m is not None]
+    if with_err:
+        return max(with_err, key=lambda t: t.error_m)
+    flagged = [t for t in estimates.tags if t.flags]
+    return (flagged or estimates.tags)[0]
+
+
+def tag_normal(scene: Scene, epc: str, position: np.ndarray) -> np.ndarray:
+    """Which way a tag's face points: its plane's normal, else towards the nearest antenna."""
+    tag = scene.tag(epc)
+    if tag.plane is not None:
+        try:
+            return np.asarray(scene.plane(tag.plane).normal, dtype=float)
+        except StopIteration:
+            pass
+    if not scene.antennas:
+        return np.array([1.0, 0.0, 0.0])
+    ant = min(scene.antennas, key=lambda a: np.linalg.norm(a.position_m - position))
+    d = ant.position_m - position
+    d[2] = 0
+    n = np.linalg.norm(d)
+    return d / n if n > 1e-9 else np.array([1.0, 0.0, 0.0])
+
+
+def scene_bounds(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    pts = [a.position_m for a in scene.antennas]
+    pts += [t.position_m for t in scene.tags if t.position_m is not None]
+    for s in scene.shelves:
+        r = 0.5 * math.hypot(s.size_m[0], s.size_m[1])
+        pts += [s.center_m - [r, r, s.size_m[2] / 2], s.center_m + [r, r, s.size_m[2] / 2]]
+    p = np.array(pts, dtype=float) if pts else np.zeros((1, 3))
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    lo[2] = min(lo[2], 0.0)
+    return lo, hi
+
+
+def camera_pose(scene: Scene, zoom: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """A 3/4 view from above that frames the whole scene: (eye, look-at target).
+
+    Where the tags lie on vertical planes (shelf faces) the camera looks along them, from a
+    little off their common axis, so the faces towards the antenna are seen obliquely."""
+    lo, hi = scene_bounds(scene)
+    centre = (lo + hi) / 2
+    centre[2] = 0.35 * (lo[2] + hi[2])
+    size = float(np.linalg.norm(hi - lo))
+    normals = np.array([p.normal for p in scene.planes if p.is_vertical]).reshape(-1, 3)
+    if normals.size:
+        axis = np.abs(normals[:, :2]).mean(axis=0)  # the planes face along this (x, y)
+        along = np.array([axis[1], -axis[0]]) / max(np.linalg.norm(axis), 1e-9)
+        if along.sum() < 0:
+            along = -along
+        side = np.array([-along[1], along[0]])  # towards a plane, to see into the aisle
+        horiz = 1.0 * along - 0.12 * side
+        direction = np.array([horiz[0], horiz[1], 0.72])
+    else:
+        direction = np.array([1.25, -0.95, 0.95])
+    direction /= np.linalg.norm(direction)
+    return centre + direction * (0.62 * size + 1.0) / zoom, centre

@@ -1,0 +1,766 @@
+"""ANTspin studio: an interactive web app (Viser) to set up a spin, run it and see why a tag
+landed where it did.
+
+    antspin studio [--port 8080] [--host 127.0.0.1]
+
+The 3-D scene is the one the Rerun viewer draws (shelves, antennas on turntables with
+their beam, reference tags, ground truth, located tags coloured by quality, error lines,
+bearing rays). The control panel opens a capture (``captures/`` or a path) or a scene
+(``assets/scenes/*.json``), spins it (simulated, live: the antenna turns and tags appear as
+the beam passes them), picks the method, toggles layers, and exports the estimates. Click
+a tag for its RSSI trace with the §5.2 fit and its numbers; tick *Move antennas &
+references* to drag them with gizmos, then *Re-run* (a scene is simulated again with the
+same seed; a recorded capture is located again with the edited geometry).
+
+`Studio` is also an API (tests drive it without a browser): `load_capture`, `load_scene`,
+`spin`, `relocate`, `select`, `move_antenna`, `move_reference`, `export`, `stop`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from antspin.capture import Capture, read_capture
+from antspin.estimate import Estimates, TagEstimate
+from antspin.methods import METHODS, get_method
+from antspin.scene import Scene
+
+from . import model
+from .meshes import Mesh, icosphere, part, quat_xyzw, shelf_mesh, stand_mesh, tag_rotation, trs
+
+ROOT = Path(__file__).resolve().parents[2]
+CAPTURES = ROOT / "captures"
+SCENES = ROOT / "assets" / "scenes"
+LOOPBACK = {"127.0.0.1", "localhost", "::1"}
+NONE = "(none)"
+
+
+def _wxyz_yaw(az: float) -> tuple[float, float, float, float]:
+    return (math.cos(az / 2), 0.0, 0.0, math.sin(az / 2))
+
+
+def _wxyz(rot: np.ndarray) -> tuple[float, float, float, float]:
+    x, y, z, w = quat_xyzw(rot)
+    return (float(w), float(x), float(y), float(z))
+
+
+def _hex(rgb) -> str:
+    r, g, b = (int(c) for c in rgb[:3])
+    return f"#{r:02x}{g:02x}{b:02x}"
+
+
+def list_captures(folder: Path = CAPTURES) -> list[str]:
+    if not folder.is_dir():
+        return []
+    return sorted(str(p) for p in folder.iterdir() if (p / "capture.json").exists())
+
+
+def list_scenes(folder: Path = SCENES) -> list[str]:
+    return sorted(str(p) for p in folder.glob("*.json")) if folder.is_dir() else []
+
+
+class Studio:
+    """The studio's state and its Viser server."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 8080, *, method: str = "paper",
+                 captures_dir: Path = CAPTURES, scenes_dir: Path = SCENES, verbose: bool = False):
+        import viser
+
+        if host not in LOOPBACK:
+            warnings.warn(f"studio listening on {host}: reachable from other machines", stacklevel=2)
+        self.server = viser.ViserServer(host=host, port=port, label="ANTspin studio", verbose=verbose)
+        self.host, self.port = host, self.server.get_port()
+        self.captures_dir, self.scenes_dir = Path(captures_dir), Path(scenes_dir)
+        self.lock = threading.RLock()
+        self.method = method
+        self.capture: Capture | None = None
+        self.scene: Scene | None = None
+        self.params = None
+        self.source: str | None = None  # "capture" | "scene"
+        self.source_path: Path | None = None
+        self.seed = 1
+        self.estimates: Estimates | None = None
+        self.selected: str | None = None
+        self.layers = {"shelves": True, "truth": True, "rays": True, "beam": True, "errors": True,
+                       "labels": True}
+        self.picks: dict[str, list[str]] = {}  # batched node name -> EPC per instance
+        self.nodes: dict[str, object] = {}
+        self.gizmos: dict[str, object] = {}
+        self._spin_thread: threading.Thread | None = None
+        self._spin_stop = threading.Event()
+        self.spinning = False
+        self.stopped = False  # the last live spin was stopped before its end
+        self.progress = 0.0
+        self._build_gui()
+        self.server.scene.set_up_direction("+z")
+        # A dimmer environment than Viser's default keeps the quality colours saturated.
+        self.server.scene.configure_environment_map("warehouse", environment_intensity=0.45)
+        self.server.scene.add_grid("/floor", width=10, height=10, cell_size=0.25, section_size=1.0,
+                                   cell_color=(62, 66, 78), section_color=(92, 98, 112),
+                                   plane_color=(30, 32, 40), plane_opacity=0.9, shadow_opacity=0.35)
+
+    # ------------------------------------------------------------------ GUI
+
+    def _build_gui(self) -> None:
+        gui = self.server.gui
+        gui.configure_theme(control_width="large", dark_mode=True, show_logo=False, show_share_button=False,
+                            brand_color=(40, 130, 230))
+        gui.main_panel.dock_right()
+        self.g_title = gui.add_markdown("**ANTspin studio** · one spinning antenna, every tag located")
+        self.g_summary = gui.add_markdown("Open a capture or a scene.")
+        with gui.add_folder("Data"):
+            caps = [NONE, *list_captures(self.captures_dir)]
+            self.g_capture = gui.add_dropdown("Capture", caps, initial_value=NONE)
+            self.g_path = gui.add_text("Path", "", hint="a capture folder or a scene .json")
+            self.g_open = gui.add_button("Open")
+            scenes = list_scenes(self.scenes_dir)
+            self.g_scene = gui.add_dropdown("Scene", scenes or [NONE],
+                                            initial_value=next((s for s in scenes if "paper-2d" in s),
+                                                               scenes[0] if scenes else NONE))
+            self.g_seed = gui.add_number("Seed", 1, min=0, step=1)
+            self.g_speed = gui.add_slider("Speed (x real time)", min=1, max=60, step=1, initial_value=12)
+            self.g_spin = gui.add_button("Spin ▶ (simulated)", color="green")
+            self.g_stop = gui.add_button("Stop ■", color="red", visible=False)
+            self.g_progress = gui.add_progress_bar(0.0, visible=False, animated=True)
+        with gui.add_folder("Method"):
+            self.g_method = gui.add_dropdown("Method", list(METHODS), initial_value=self.method)
+            self.g_relocate = gui.add_button("Locate again")
+        with gui.add_folder("Layers", expand_by_default=False):
+            self.g_layers = {k: gui.add_checkbox(k.capitalize(), v) for k, v in self.layers.items()}
+        with gui.add_folder("Edit", expand_by_default=False):
+            self.g_edit = gui.add_checkbox("Move antennas & references", False)
+            self.g_rerun = gui.add_button("Re-run on the edited scene")
+        from viser import uplot
+
+        # The tag inspector: a panel of its own, docked on the left.
+        self.tag_panel = gui.add_panel()
+        with self.tag_panel.add_tab("Selected tag"):
+            self.g_plot = gui.add_uplot((np.zeros(2), np.zeros(2)), (uplot.Series(label="t (s)"),
+                                                                     uplot.Series(label="RSSI")),
+                                        title="RSSI trace", aspect=1.25, visible=False)
+            self.g_tag = gui.add_markdown("Click a tag in the scene to see its RSSI trace, the §5.2 "
+                                          "window, the denoised curve, the fitted parabola and its peak.")
+        self.tag_panel.dock_left()
+        self.tag_panel.set_width(440)
+        with gui.add_folder("Export", expand_by_default=False):
+            self.g_export_path = gui.add_text("Save to", str(Path.cwd() / "estimates.json"))
+            self.g_save_json = gui.add_button("Save JSON")
+            self.g_save_csv = gui.add_button("Save CSV")
+            self.g_dl_json = gui.add_button("Download JSON")
+            self.g_dl_csv = gui.add_button("Download CSV")
+
+        self.g_open.on_click(lambda e: self._guard(self._open_from_gui))
+        self.g_capture.on_update(lambda e: self._guard(self._capture_chosen))
+        self.g_spin.on_click(lambda e: self._guard(self._spin_from_gui))
+        self.g_stop.on_click(lambda e: self.stop_spin(wait=False))
+        self.g_method.on_update(lambda e: self._guard(self._method_chosen))
+        self.g_relocate.on_click(lambda e: self._guard(self.relocate))
+        for key, box in self.g_layers.items():
+            box.on_update(lambda e, k=key: self.set_layer(k, e.target.value))
+        self.g_edit.on_update(lambda e: self._guard(lambda: self.show_gizmos(e.target.value)))
+        self.g_rerun.on_click(lambda e: self._guard(self.rerun))
+        self.g_save_json.on_click(lambda e: self._guard(
+            lambda: self.export(self.g_export_path.value, "json")))
+        self.g_save_csv.on_click(lambda e: self._guard(
+            lambda: self.export(Path(self.g_export_path.value).with_suffix(".csv"), "csv")))
+        self.g_dl_json.on_click(lambda e: self._guard(lambda: self._download(e.client, "json")))
+        self.g_dl_csv.on_click(lambda e: self._guard(lambda: self._download(e.client, "csv")))
+
+    def _guard(self, fn) -> None:
+        """Run a GUI action; show errors in the panel instead of losing them in a thread."""
+        try:
+            fn()
+        except Exception as e:  # noqa: BLE001 - shown to the user
+            self.g_summary.content = f"⚠ **{type(e).__name__}**: {e}"
+
+    def _open_from_gui(self) -> None:
+        path = Path(self.g_path.value.strip())
+        if not str(path):
+            raise ValueError("type a capture folder or a scene .json in Path")
+        if path.suffix == ".json" and not (path / "capture.json").exists():
+            self.load_scene(path, seed=int(self.g_seed.value))
+        else:
+            self.load_capture(path)
+
+    def _capture_chosen(self) -> None:
+        if self.g_capture.value != NONE:
+            self.load_capture(self.g_capture.value)
+
+    def _spin_from_gui(self) -> None:
+        if self.g_scene.value == NONE:
+            raise ValueError("no scene to spin (assets/scenes is empty)")
+        self.load_scene(self.g_scene.value, seed=int(self.g_seed.value), locate=False)
+        self.spin(live=True, speed=float(self.g_speed.value))
+
+    def _method_chosen(self) -> None:
+        self.method = self.g_method.value
+        if self.capture is not None and not self.spinning:
+            self.relocate()
+
+    def _download(self, client, fmt: str) -> None:
+        import tempfile
+
+        if self.estimates is None:
+            raise ValueError("nothing located yet")
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / f"estimates.{fmt}"
+            self.export(path, fmt)
+            client.send_file_download(path.name, path.read_bytes())
+
+    # ------------------------------------------------------------------ data
+
+    def load_capture(self, path: str | Path) -> Estimates:
+        """Open a recorded (or simulated) capture folder and locate it."""
+        cap = read_capture(path)
+        with self.lock:
+            self.capture, self.scene, self.params = cap, cap.scene, None
+            self.source, self.source_path = "capture", Path(path)
+            self.draw_scene()
+        return self.relocate()
+
+    def load_scene(self, path: str | Path, seed: int = 1, locate: bool = True) -> Estimates | None:
+        """Open a scene file (simulated); ``locate`` simulates the spin at once and locates it."""
+        from antspin.sim import load_scene
+
+        scene, params = load_scene(path)
+        with self.lock:
+            self.scene, self.params, self.seed = scene, params, int(seed)
+            self.source, self.source_path = "scene", Path(path)
+            self.capture, self.estimates = None, None
+            self.draw_scene()
+            self.draw_estimates()
+            self._summary()
+        if locate:
+            return self.spin(live=False)
+        return None
+
+    def spin(self, live: bool = True, speed: float = 12.0, wait: bool = False) -> Estimates | None:
+        """Simulate the scene's spins. ``live``: in a thread, the antenna turning and tags
+        appearing as the beam passes them (``wait`` blocks until done); else at once."""
+        from antspin.sim import simulate
+
+        if self.scene is None:
+            raise ValueError("open a scene first")
+        if not live:
+            cap = simulate(self.scene, self.params, seed=self.seed)
+            with self.lock:
+                self.capture = Capture(cap.scene, cap.reads, cap.motion)
+            return self.relocate()
+        if self.spinning:
+            raise RuntimeError("a spin is already running")
+        self._spin_stop.clear()
+        self.stopped = False
+        self.spinning = True
+        self._spin_thread = threading.Thread(target=self._run_live, args=(speed,), daemon=True,
+                                             name="antspin-studio-spin")
+        self._spin_thread.start()
+        if wait:
+            self._spin_thread.join()
+            return self.estimates
+        return None
+
+    def stop_spin(self, wait: bool = True) -> None:
+        """Stop a live spin (what *Stop* does); the estimates so far stay."""
+        self._spin_stop.set()
+        if wait and self._spin_thread is not None:
+            self._spin_thread.join(timeout=10)
+
+    FRAME_S = 0.05  # push the turning antenna and the read flashes at most 20 times a second
+
+    def _run_live(self, speed: float) -> None:
+        import time
+
+        from .live import LiveSpin
+
+        scene = self.scene
+        try:
+            self.g_spin.visible, self.g_stop.visible, self.g_progress.visible = False, True, True
+            with self.lock:
+                self.capture = None
+                self.estimates = Estimates(self.method, [])
+                self.draw_estimates()
+            live = LiveSpin(scene, self.params, seed=self.seed, method=self.method, speed=speed,
+                            stop=self._spin_stop)
+            t0 = min(s.t_start_s for s in scene.spins)
+            t1 = max(s.t_end_s for s in scene.spins)
+            located: dict[str, TagEstimate] = {}
+            n_reads, read_since, last_frame = 0, {}, 0.0
+            for step in live:
+                b = step.batch
+                n_reads += len(b)
+                for k in np.unique(b.epc):
+                    best = float(b.rssi_dbm[b.epc == k].max())
+                    read_since[b.epcs[k]] = max(best, read_since.get(b.epcs[k], -np.inf))
+                self.progress = (step.now_s - t0) / max(t1 - t0, 1e-9)
+                if step.located:
+                    for t in step.located:
+                        located[t.epc] = t
+                    with self.lock:
+                        self.capture = Capture(scene, live.locator.reads())
+                        self.estimates = Estimates(self.method, [located[t.epc] for t in scene.targets
+                                                                 if t.epc in located])
+                        self.draw_estimates()
+                now = time.perf_counter()
+                if now - last_frame < self.FRAME_S and not step.located:
+                    continue
+                last_frame = now
+                with self.server.atomic():
+                    for spin in scene.spins:
+                        if spin.t_start_s <= step.now_s <= spin.t_end_s + 0.5:
+                            az = spin.start_azimuth_rad + spin.direction * spin.rate_rad_s * (
+                                min(step.now_s, spin.t_end_s) - spin.t_start_s)
+                            self.set_azimuth(spin.antenna, az)
+                    self._flash_reads(read_since)
+                    self.g_progress.value = 100.0 * self.progress
+                    self.g_summary.content = (
+                        f"**{self.source_path.name}** · live spin (simulated, seed {self.seed}) · method "
+                        f"**{self.method}**\n\nspinning… t = {step.now_s:.1f} s · {n_reads:,} reads · "
+                        f"{len(located)} tags located so far")
+                read_since = {}
+            with self.lock:
+                self.capture = Capture(scene, live.locator.reads())
+                self.estimates = live.final
+                self.stopped = live.stopped_early
+                self.draw_estimates()
+                self._summary()
+                if live.stopped_early:
+                    self.g_summary.content = (
+                        f"**{self.source_path.name}** · live spin stopped at t = {live.locator.now_s:.1f} s"
+                        f"\n\n{n_reads:,} reads · {len(self.estimates.tags)} of {len(scene.targets)} tags "
+                        f"located so far · press *Spin ▶* to start again")
+                if self.selected:
+                    self.select(self.selected)
+        except Exception as e:  # noqa: BLE001 - shown to the user
+            self.g_summary.content = f"⚠ spin failed: {type(e).__name__}: {e}"
+        finally:
+            self.spinning = False
+            self.g_spin.visible, self.g_stop.visible, self.g_progress.visible = True, False, False
+            if not self._spin_stop.is_set():  # finished: no tag is being read any more
+                self._remove("/reads")
+
+    def relocate(self) -> Estimates:
+        """Run the chosen method on the current capture and redraw the estimates."""
+        with self.lock:
+            if self.capture is None:
+                raise ValueError("nothing to locate: open a capture or spin a scene")
+            self.estimates = get_method(self.method).locate(self.capture)
+            self.draw_estimates()
+            self._summary()
+            if self.selected:
+                self.select(self.selected)
+            return self.estimates
+
+    def rerun(self) -> Estimates:
+        """After editing: simulate the edited scene again (same seed), or locate the recorded
+        capture again with the edited geometry."""
+        with self.lock:
+            if self.source == "scene":
+                return self.spin(live=False)
+            if self.capture is None:
+                raise ValueError("nothing to re-run")
+            self.capture = dataclasses.replace(self.capture, scene=self.scene)
+            return self.relocate()
+
+    def export(self, path: str | Path, fmt: str | None = None) -> Path:
+        """Write the estimates as JSON (`Estimates.write_json`) or CSV (`write_csv`)."""
+        if self.estimates is None:
+            raise ValueError("nothing located yet")
+        path = Path(path)
+        fmt = fmt or path.suffix.lstrip(".") or "json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if fmt == "csv":
+            self.estimates.write_csv(path)
+        elif fmt == "json":
+            self.estimates.write_json(path)
+        else:
+            raise ValueError(f"export format must be json or csv, not {fmt!r}")
+        self.g_summary.content = self._summary_text() + f"\n\nsaved {path}"
+        return path
+
+    def _summary_text(self, live: bool = False) -> str:
+        name = self.source_path.name if self.source_path else "?"
+        what = f"scene (simulated, seed {self.seed})" if self.source == "scene" else "capture"
+        if self.estimates is None or self.capture is None:
+            return f"**{name}** · {what}" + (" · press *Spin ▶*" if self.source == "scene" else "")
+        head = f"**{name}** · {what} · method **{self.estimates.method}**"
+        n_reads = len(self.capture.reads) if self.capture is not None else 0
+        body = model.summary_line(self.estimates) if self.estimates.tags else "locating…"
+        return f"{head}\n\n{'spinning… ' if live else ''}{n_reads:,} reads · {body}"
+
+    def _summary(self, live: bool = False) -> None:
+        self.g_summary.content = self._summary_text(live)
+
+    # ------------------------------------------------------------------ drawing
+
+    def _add_mesh(self, name: str, mesh: Mesh, **kw) -> list:
+        """A multi-coloured `Mesh` as one Viser mesh per colour, under ``name``."""
+        handles = []
+        colours = np.unique(mesh.colors, axis=0)
+        for k, c in enumerate(colours):
+            sel = np.all(mesh.colors[mesh.faces[:, 0]] == c, axis=1)
+            faces = mesh.faces[sel]
+            used, inverse = np.unique(faces, return_inverse=True)
+            handles.append(self.server.scene.add_mesh_simple(
+                f"{name}/c{k}", mesh.vertices[used], inverse.reshape(-1, 3).astype(np.uint32),
+                color=tuple(int(v) for v in c), flat_shading=False, **kw))
+        return handles
+
+    def _remove(self, prefix: str) -> None:
+        """Remove the nodes under ``prefix`` (Viser removes a node's children with it)."""
+        names = sorted(n for n in self.nodes if n == prefix or n.startswith(prefix + "/"))
+        removed: list[str] = []
+        for name in names:
+            node = self.nodes.pop(name)
+            if not any(name.startswith(r + "/") for r in removed):
+                node.remove()
+                removed.append(name)
+        for name in [n for n in self.picks if n == prefix or n.startswith(prefix + "/")]:
+            self.picks.pop(name)
+
+    def draw_scene(self) -> None:
+        """Shelves, antennas (stand, turntable, rotor with panel and beam), references, truth."""
+        scene, s = self.scene, self.server.scene
+        for prefix in ("/shelves", "/antennas", "/tags", "/labels", "/selection", "/rays", "/errors"):
+            self._remove(prefix)
+        for gz in self.gizmos.values():
+            gz.remove()
+        self.gizmos.clear()
+        for shelf in scene.shelves:
+            name = f"/shelves/{shelf.id}"
+            self.nodes[name] = s.add_frame(name, show_axes=False, visible=self.layers["shelves"])
+            self._add_mesh(name, shelf_mesh(shelf))
+        lobe_len = model.lobe_length_m(scene)
+        for ant in scene.antennas:
+            base = f"/antennas/{ant.id}"
+            self.nodes[base] = s.add_frame(base, show_axes=False, position=tuple(ant.position_m))
+            self._add_mesh(f"{base}/stand", stand_mesh(float(ant.position_m[2])))
+            self._add_mesh(f"{base}/turntable", part("turntable"))
+            spin = next((sp for sp in scene.spins if sp.antenna == ant.id), None)
+            az0 = spin.start_azimuth_rad if spin else 0.0
+            self.nodes[f"{base}/rotor"] = s.add_frame(f"{base}/rotor", show_axes=False, wxyz=_wxyz_yaw(az0))
+            self._add_mesh(f"{base}/rotor/platter", part("rotor"))
+            pose = trs((ant.arm_m, 0, 0), pitch_rad=-ant.tilt_rad)
+            s.add_frame(f"{base}/rotor/panel", show_axes=False, position=tuple(pose[:3, 3]),
+                        wxyz=_wxyz(pose[:3, :3]))
+            self._add_mesh(f"{base}/rotor/panel/body", part("antenna"))
+            v, f = model.beam_lobe(model.beamwidth_rad(ant), lobe_len)
+            self.nodes[f"{base}/rotor/panel/beam"] = s.add_mesh_simple(
+                f"{base}/rotor/panel/beam", v, f, color=model.BEAM, opacity=0.28, side="double",
+                cast_shadow=False, receive_shadow=False, visible=self.layers["beam"])
+            self.nodes[f"/labels/antenna/{ant.id}"] = s.add_label(
+                f"/labels/antenna/{ant.id}", f"antenna {ant.id}",
+                position=tuple(ant.position_m + [0, 0, 0.22]), visible=self.layers["labels"],
+                anchor="bottom-center")
+        refs = [t for t in scene.references if t.position_m is not None]
+        names = model.tag_names(scene)
+        if refs:
+            pos = np.array([t.position_m for t in refs])
+            self._batched("/tags/references", icosphere(0.028), pos, [t.epc for t in refs],
+                          np.tile(model.REFERENCE, (len(refs), 1)))
+            for t in refs:
+                self.nodes[f"/labels/ref/{t.epc}"] = s.add_label(
+                    f"/labels/ref/{t.epc}", f"ref {names[t.epc]}",
+                    position=tuple(t.position_m + [0, 0, 0.05]), visible=self.layers["labels"],
+                    anchor="bottom-center")
+        targets = [t for t in scene.targets if t.position_m is not None]
+        if targets:
+            pos = np.array([t.position_m for t in targets])
+            normals = np.array([model.tag_normal(scene, t.epc, p) for t, p in zip(targets, pos, strict=True)])
+            wxyz = np.array([_wxyz(tag_rotation(n)) for n in normals])
+            tag = part("tag")
+            self._batched("/tags/truth", Mesh(tag.vertices, tag.faces, tag.normals, tag.colors),
+                          pos + 0.005 * normals, [t.epc for t in targets],
+                          np.tile(model.TRUTH, (len(targets), 1)), wxyz=wxyz, visible=self.layers["truth"])
+        eye, target = model.camera_pose(scene, zoom=1.15)
+        self.server.initial_camera.position = tuple(float(v) for v in eye)
+        self.server.initial_camera.look_at = tuple(float(v) for v in target)
+        self.server.initial_camera.up = (0.0, 0.0, 1.0)
+        for client in self.server.get_clients().values():
+            client.camera.position, client.camera.look_at = tuple(eye), tuple(target)
+        if self.g_edit.value:
+            self.show_gizmos(True)
+
+    def _batched(self, name: str, mesh: Mesh, positions: np.ndarray, epcs: list[str], colors: np.ndarray,
+                 wxyz: np.ndarray | None = None, visible: bool = True, material: str = "standard"):
+        n = len(epcs)
+        handle = self.server.scene.add_batched_meshes_simple(
+            name, mesh.vertices, mesh.faces,
+            batched_wxyzs=wxyz if wxyz is not None else np.tile([1.0, 0, 0, 0], (n, 1)),
+            batched_positions=np.asarray(positions, dtype=np.float32),
+            batched_colors=np.asarray(colors, dtype=np.uint8), visible=visible, material=material)
+        self.nodes[name] = handle
+        self.picks[name] = list(epcs)
+
+        @handle.on_click
+        def _(event, name=name) -> None:
+            self.on_pick(name, event.instance_index)
+
+        return handle
+
+    def on_pick(self, node: str, instance: int | None) -> None:
+        """A click on a batched tag node (located, truth or reference)."""
+        epcs = self.picks.get(node, [])
+        if instance is None or not 0 <= instance < len(epcs):
+            return
+        self._guard(lambda: self.select(epcs[instance]))
+
+    def draw_estimates(self) -> None:
+        """Located tags (clickable, coloured by quality), failed tags, error lines, bearing rays."""
+        for prefix in ("/tags/located", "/tags/failed", "/errors", "/rays"):
+            self._remove(prefix)
+        est, s = self.estimates, self.server.scene
+        if est is None or self.capture is None:
+            return
+        located = [t for t in est.tags if t.located]
+        if located:
+            self._batched("/tags/located", icosphere(0.038), np.array([t.position_m for t in located]),
+                          [t.epc for t in located], np.array([model.quality_color(t) for t in located]))
+        failed = [t for t in est.tags if not t.located and t.truth_m is not None]
+        if failed:
+            self._batched("/tags/failed", icosphere(0.02), np.array([t.truth_m for t in failed]),
+                          [t.epc for t in failed], np.tile(model.QUALITY["failed"][0], (len(failed), 1)))
+        err = [t for t in located if t.truth_m is not None]
+        if err:
+            pts = np.array([[t.truth_m, t.position_m] for t in err], dtype=np.float32)
+            self.nodes["/errors"] = s.add_line_segments(
+                "/errors", pts, np.tile(np.array(model.ERROR_LINE, np.uint8), (len(err), 2, 1)),
+                thickness=2.5, thickness_units="screen", visible=self.layers["errors"])
+        rays = model.bearing_rays(self.capture, est, include_references=False)
+        if rays.strips:
+            pts = np.array(rays.strips, dtype=np.float32)
+            self.nodes["/rays"] = s.add_line_segments(
+                "/rays", pts, np.tile(np.array(model.RAY, np.uint8), (len(pts), 2, 1)),
+                thickness=1.5, thickness_units="screen", visible=self.layers["rays"])
+
+    def _flash_reads(self, rssi_by_epc: dict[str, float]) -> None:
+        """Light up the tags read since the last frame, where they are, by their RSSI (a tag
+        read faintly, off the beam, barely glows)."""
+        from .rerun_view import rssi_colors
+
+        pos = {t.epc: t.position_m for t in self.scene.tags if t.position_m is not None}
+        strongest = max(rssi_by_epc.values(), default=-np.inf)
+        # Within 12 dB of the strongest read of the frame: the beam's footprint, not the
+        # faint reads the back lobe and reflections give from everywhere.
+        epcs = sorted(e for e in set(rssi_by_epc) & set(pos) if rssi_by_epc[e] >= strongest - 12.0)
+        if not epcs:
+            return
+        pts = np.array([pos[e] for e in epcs], dtype=np.float32)
+        cols = rssi_colors(np.array([rssi_by_epc[e] for e in epcs]), -70.0, -38.0)
+        node = self.nodes.get("/reads")
+        if node is None:
+            self.nodes["/reads"] = self.server.scene.add_point_cloud(
+                "/reads", pts, colors=cols, point_size=0.05, point_shape="circle")
+        else:
+            node.points, node.colors = pts, cols
+
+    def set_azimuth(self, antenna_id: str, az_rad: float) -> None:
+        node = self.nodes.get(f"/antennas/{antenna_id}/rotor")
+        if node is not None:
+            node.wxyz = _wxyz_yaw(az_rad)
+
+    def set_layer(self, layer: str, on: bool) -> None:
+        self.layers[layer] = bool(on)
+        prefixes = {"shelves": ["/shelves/"], "truth": ["/tags/truth"], "rays": ["/rays"],
+                    "beam": ["/beam"], "errors": ["/errors"], "labels": ["/labels/"]}[layer]
+        for name, node in self.nodes.items():
+            if any(name.startswith(p) or name.endswith(p) for p in prefixes):
+                node.visible = bool(on)
+
+    # ------------------------------------------------------------------ selection
+
+    def select(self, epc: str) -> dict:
+        """Show a tag's trace (reads, window, denoised curve, parabola, peak) and numbers."""
+        from viser import uplot
+
+        with self.lock:
+            if self.capture is None:
+                raise ValueError("nothing loaded")
+            scene = self.capture.scene
+            est = None
+            if self.estimates is not None:
+                est = next((t for t in list(self.estimates.tags) + list(self.estimates.references)
+                            if t.epc == epc), None)
+            pending = False
+            if est is None:  # a reference (or a tag not located yet): its raw reads
+                tag = scene.tag(epc)
+                est = TagEstimate(epc, role=tag.role, truth_m=tag.position_m, plane=tag.plane)
+                trs_ = model.raw_traces(self.capture, epc)
+                pending = tag.role == "target" and (self.spinning or self.stopped)
+            else:
+                trs_ = model.traces(self.capture, Estimates(self.method, [est]))
+            self.selected = epc
+            if not (self.spinning or self.stopped):  # point each antenna where it saw the tag
+                for sid, se in est.spins.items():
+                    if se.bearing_rad is not None:
+                        self.set_azimuth(scene.spin(sid).antenna, se.bearing_rad)
+            report = model.tag_report(est, self.method, pending=pending)
+            self.g_tag.content = report.replace("### ", "#### ")
+            self._highlight(est)
+            if not trs_:
+                self.g_plot.visible = False
+                return {"epc": epc, "series": 0}
+            tr = max(trs_, key=lambda t: t.peak[1] if t.peak is not None else -np.inf)
+            data, series = self._plot_data(tr, uplot)
+            lo, hi = tr.span_s
+            scales = {"x": uplot.Scale(time=False, auto=False, range=(lo, hi))}
+            if tr.y_range_dbm is not None:
+                scales["y"] = uplot.Scale(auto=False, range=(tr.y_range_dbm[0], tr.y_range_dbm[1] - 3))
+            title = f"RSSI of {model.tag_names(scene).get(epc, epc)} in spin {tr.spin} (dBm vs s)"
+            with self.server.atomic():
+                self.g_plot.data, self.g_plot.series, self.g_plot.scales = data, series, scales
+                self.g_plot.title, self.g_plot.visible = title, True
+            return {"epc": epc, "series": len(series) - 1, "points": int(len(data[0])), "spin": tr.spin}
+
+    def _plot_data(self, tr: model.Trace, uplot):
+        """uPlot's aligned columns: one x (union of times), NaN where a series has no point."""
+        c = model.TRACE
+        parts = [
+            ("reads", tr.t_s[~tr.kept], tr.rssi_dbm[~tr.kept], c["rssi"], "points", 3),
+            ("in window", tr.t_s[tr.kept], tr.rssi_dbm[tr.kept], c["kept"], "points", 4),
+            ("denoised", tr.denoised_t_s, tr.denoised_dbm, c["denoised"], "line", 2),
+            ("parabola", tr.fit_t_s, tr.fit_dbm, c["fit"], "line", 3),
+            ("window", tr.window_t_s, tr.window_dbm, c["window"], "line", 1.5),
+        ]
+        if tr.zone_t_s is not None:
+            parts.append(("zone (Wang)", tr.zone_t_s, tr.zone_dbm, c["zone"], "line", 1.5))
+        if tr.peak is not None:
+            parts.append(("peak", np.array([tr.peak[0]]), np.array([tr.peak[1]]), c["peak"], "points", 11))
+            if tr.corrected_t_s is not None:
+                parts.append(("Eq. 9 corrected", np.array([tr.corrected_t_s]), np.array([tr.peak[1]]),
+                              c["corrected"], "points", 9))
+        if tr.theta_max_s is not None and tr.peak is not None:
+            parts.append(("θ_max", np.array([tr.theta_max_s]), np.array([tr.peak[1]]), c["theta_max"],
+                          "points", 9))
+        parts = [p for p in parts if len(p[1])]
+        x = np.concatenate([p[1] for p in parts])
+        order = np.argsort(x, kind="stable")
+        x = x[order]
+        cols = []
+        offset = 0
+        for p in parts:
+            y = np.full(x.size, np.nan)
+            idx = np.arange(offset, offset + len(p[1]))
+            y[np.argsort(order, kind="stable")[idx]] = p[2]
+            offset += len(p[1])
+            cols.append(y)
+        series = [uplot.Series(label="t (s)")]
+        for name, _, _, colour, kind, size in parts:
+            if kind == "points":
+                series.append(uplot.Series(label=name, stroke=_hex(colour), width=0,
+                                           points=uplot.Series_Points(show=True, size=size, fill=_hex(colour),
+                                                                      stroke=_hex(colour)),
+                                           spanGaps=True))
+            else:
+                series.append(uplot.Series(label=name, stroke=_hex(colour), width=size, spanGaps=True,
+                                           points=uplot.Series_Points(show=False)))
+        return (x, *cols), tuple(series)
+
+    def _highlight(self, est: TagEstimate) -> None:
+        self._remove("/selection")
+        s = self.server.scene
+        for key, p in (("estimate", est.position_m), ("truth", est.truth_m)):
+            if p is None:
+                continue
+            name = f"/selection/{key}"
+            self.nodes[name] = s.add_icosphere(name, radius=0.055, color=(255, 200, 0), wireframe=True,
+                                               subdivisions=2, position=tuple(p), cast_shadow=False)
+        label_at = est.position_m if est.position_m is not None else est.truth_m
+        if label_at is not None:
+            name = "/selection/label"
+            self.nodes[name] = s.add_label(name, model.tag_names(self.scene).get(est.epc, est.epc),
+                                           position=tuple(label_at + [0, 0, 0.06]), anchor="bottom-center")
+
+    # ------------------------------------------------------------------ editing
+
+    def show_gizmos(self, on: bool) -> None:
+        for gz in self.gizmos.values():
+            gz.remove()
+        self.gizmos.clear()
+        if not on or self.scene is None:
+            return
+        s = self.server.scene
+        for ant in self.scene.antennas:
+            gz = s.add_transform_controls(f"/gizmos/antenna/{ant.id}", scale=0.35, disable_rotations=True,
+                                          position=tuple(ant.position_m), depth_test=False)
+            gz.on_update(lambda e, a=ant.id: self._guard(lambda: self.move_antenna(a, e.target.position)))
+            self.gizmos[f"antenna/{ant.id}"] = gz
+        for ref in self.scene.references:
+            if ref.position_m is None:
+                continue
+            gz = s.add_transform_controls(f"/gizmos/ref/{ref.epc}", scale=0.18, disable_rotations=True,
+                                          position=tuple(ref.position_m), depth_test=False)
+            gz.on_update(lambda e, r=ref.epc: self._guard(lambda: self.move_reference(r, e.target.position)))
+            self.gizmos[f"ref/{ref.epc}"] = gz
+
+    def move_antenna(self, antenna_id: str, position) -> None:
+        """Put an antenna (its spin axis) elsewhere; `rerun` then simulates/locates again."""
+        with self.lock:
+            p = np.asarray(position, dtype=float)
+            ants = [dataclasses.replace(a, position_m=p) if a.id == antenna_id else a
+                    for a in self.scene.antennas]
+            self.scene = dataclasses.replace(self.scene, antennas=ants)
+            node = self.nodes.get(f"/antennas/{antenna_id}")
+            if node is not None:
+                node.position = tuple(p)
+            self.g_summary.content = self._summary_text() + f"\n\nantenna {antenna_id} moved: press *Re-run*"
+
+    def move_reference(self, epc: str, position) -> None:
+        """Put a reference tag elsewhere (for a scene: physically; for a capture: its declared position)."""
+        with self.lock:
+            p = np.asarray(position, dtype=float)
+            tags = [dataclasses.replace(t, position_m=p) if t.epc == epc else t for t in self.scene.tags]
+            self.scene = dataclasses.replace(self.scene, tags=tags)
+            refs = [t for t in self.scene.references if t.position_m is not None]
+            node = self.nodes.get("/tags/references")
+            if node is not None:
+                node.batched_positions = np.array([t.position_m for t in refs], dtype=np.float32)
+            lab = self.nodes.get(f"/labels/ref/{epc}")
+            if lab is not None:
+                lab.position = tuple(p + [0, 0, 0.05])
+            self.g_summary.content = self._summary_text() + f"\n\nreference {epc[-4:]} moved: press *Re-run*"
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def url(self) -> str:
+        return f"http://{'127.0.0.1' if self.host in ('127.0.0.1', 'localhost') else self.host}:{self.port}/"
+
+    def stop(self) -> None:
+        self._spin_stop.set()
+        if self._spin_thread is not None:
+            self._spin_thread.join(timeout=10)
+        self.server.stop()
+
+    def __enter__(self) -> Studio:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+def serve(host: str = "127.0.0.1", port: int = 8080, capture: str | None = None, scene: str | None = None,
+          method: str = "paper") -> int:
+    """Run the studio until Ctrl-C."""
+    import time
+
+    studio = Studio(host, port, method=method)
+    print(f"ANTspin studio: {studio.url()}  (Ctrl-C to stop)", flush=True)
+    try:
+        if capture:
+            studio.load_capture(capture)
+        else:
+            default = scene or next((s for s in list_scenes() if "paper-2d" in s), None)
+            if default:
+                studio.load_scene(default)
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        studio.stop()
+    return 0

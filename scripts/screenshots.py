@@ -1,0 +1,150 @@
+"""Screenshots of both viewers on the paper-2d demo, for the docs (``make screenshots``).
+
+    python scripts/screenshots.py [--out docs/img] [--seed 1] [--time 97]
+
+1. Rerun: the demo capture logged to a .rrd with the default layout (side panels hidden),
+   opened in an offscreen Rerun viewer (``rerun --headless``, Vulkan via Mesa's lavapipe),
+   time cursor set mid-spin (the beam on the second shelf, the first one located), saved
+   as ``rerun-paper-2d.png``.
+2. Studio: the same scene in the Viser studio, opened in headless Chromium (Playwright,
+   SwiftShader WebGL2) with one tag selected: ``studio-paper-2d.png``; and during a live
+   spin: ``studio-live.png``.
+
+Needs: rerun-sdk, viser, playwright, Chromium (/usr/bin/chromium) and mesa-vulkan-drivers.
+Every server listens on 127.0.0.1 only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from antspin.methods import get_method  # noqa: E402
+from antspin.sim import load_scene, simulate  # noqa: E402
+from app.viewer import browser, model, sinks  # noqa: E402
+from app.viewer import rerun_view as rv  # noqa: E402
+
+SCENE = ROOT / "assets" / "scenes" / "paper-2d.json"
+
+
+def demo(seed: int):
+    scene, params = load_scene(SCENE)
+    capture = simulate(scene, params, seed=seed)
+    return scene, params, capture, get_method("paper").locate(capture)
+
+
+def showcase_tag(capture, estimates, before_s: float):
+    """A representative tag for the trace panel: located by ``before_s``, the median error
+    among those, on the first shelf the beam passed (not hand-picked for a small error)."""
+    cands = [t for t in estimates.tags if t.located and t.error_m is not None
+             and model.reveal_time_s(capture, t) < before_s]
+    cands.sort(key=lambda t: t.error_m)
+    return cands[len(cands) // 2] if cands else model.worst_tag(estimates)
+
+
+def rerun_shot(capture, estimates, tag, t_s: float, out: Path, size=(1600, 900)) -> Path:
+    from rerun.experimental import ViewerClient
+
+    with tempfile.TemporaryDirectory() as tmp:
+        rrd = Path(tmp) / "demo.rrd"
+        rv.save_rrd(rrd, capture, estimates, tag_epc=tag.epc, panels=False)
+        with sinks.headless_viewer(*size, log=Path(tmp) / "viewer.log") as viewer:
+            client = ViewerClient.connect(viewer.url)
+            client.open(str(rrd))
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline:  # wait until the recording is loaded
+                state = client.get_state()
+                if state.recordings and any(tl.end for r in state.recordings for tl in r.timelines):
+                    break
+                time.sleep(0.3)
+            client.set_time(rv.TIMELINE, duration=t_s, play_state="paused")
+            time.sleep(6.0)  # let the notices fade and the software renderer settle
+            client.save_screenshot(str(out))
+    return out
+
+
+def studio_shots(scene_path: Path, seed: int, out_dir: Path, tag_epc: str | None, size=(1600, 900),
+                 live_at_s: float = 88.0) -> list[Path]:
+    from app.viewer.studio import Studio
+
+    outs = []
+    studio = Studio(port=sinks.free_port())
+    try:
+        est = studio.load_scene(scene_path, seed=seed)
+        epc = tag_epc or model.worst_tag(est).epc
+        studio.select(epc)
+        with browser.page(*size) as pg:
+            pg.goto(studio.url(), wait_until="domcontentloaded")
+            pg.add_style_tag(content=browser.HIDE_NOTICES)
+            pg.wait_for_selector("canvas", timeout=30_000)
+            _settle(pg)
+            outs.append(out_dir / "studio-paper-2d.png")
+            pg.screenshot(path=str(outs[-1]))
+            # A live spin, paused while the beam sweeps the second shelf (the software renderer
+            # is slow, so the spin is stopped there and the page given time to catch up).
+            studio.load_scene(scene_path, seed=seed, locate=False)
+            spins = studio.scene.spins
+            t0, t1 = min(s.t_start_s for s in spins), max(s.t_end_s for s in spins)
+            target = (live_at_s - t0) / (t1 - t0)
+            studio.spin(live=True, speed=10.0)
+            deadline = time.monotonic() + 120
+            while studio.spinning and studio.progress < target and time.monotonic() < deadline:
+                time.sleep(0.02)
+            studio.stop_spin()
+            located = [t for t in (studio.estimates.tags if studio.estimates else []) if t.located]
+            studio.select(located[-1].epc if located else (tag_epc or epc))  # the latest located
+            _settle(pg)
+            time.sleep(3.0)
+            outs.append(out_dir / "studio-live.png")
+            pg.screenshot(path=str(outs[-1]))
+    finally:
+        studio.stop()
+    return outs
+
+
+def _settle(pg, timeout_s: float = 40.0) -> None:
+    """Wait until the canvas shows the shelves (the software renderer is slow to start)."""
+    canvas = pg.locator("canvas").first
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        px = browser.png_pixels(canvas.screenshot())
+        if browser.wood_fraction(px) > 0.01:
+            break
+        time.sleep(1.0)
+    time.sleep(2.0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, default=ROOT / "docs" / "img")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--time", type=float, default=97.0, help="Rerun time cursor, seconds (default 97)")
+    p.add_argument("--only", choices=["rerun", "studio"], help="make one viewer's screenshots only")
+    args = p.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    scene, params, capture, est = demo(args.seed)
+    tag = showcase_tag(capture, est, args.time)
+    made = []
+    if args.only in (None, "rerun"):
+        made.append(rerun_shot(capture, est, tag, args.time, args.out / "rerun-paper-2d.png"))
+    if args.only in (None, "studio"):
+        why = browser.why_not()
+        if why:
+            print(f"skipping the studio screenshots: {why}", file=sys.stderr)
+        else:
+            made += studio_shots(SCENE, args.seed, args.out, tag.epc)
+    for path in made:
+        px = browser.png_pixels(path.read_bytes())
+        print(f"{path}  {px.shape[1]}x{px.shape[0]}, {browser.distinct_colours(px)} colours, "
+              f"shelf {100 * browser.wood_fraction(px):.1f} %")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,180 @@
+"""The Viser studio, driven through its API and Viser's scene graph (no browser): what it
+draws, a programmatic click on a tag, editing with gizmos, a live spin, export, shutdown."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import synthetic
+
+pytest.importorskip("viser")
+
+from antspin.capture import write_capture  # noqa: E402
+from antspin.scene import Shelf  # noqa: E402
+from app.viewer import sinks  # noqa: E402
+from app.viewer.studio import Studio  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENES = ROOT / "assets" / "scenes"
+
+
+@pytest.fixture(scope="module")
+def capture_dir(tmp_path_factory) -> Path:
+    scene = synthetic.scene_2d()
+    scene = dataclasses.replace(scene, shelves=[
+        Shelf("S1", np.array([0.0, 0.88, 0.445]), np.array([1.5, 0.26, 0.89]), 0.0, (0.0, 0.3, 0.6, 0.89))])
+    folder = tmp_path_factory.mktemp("caps") / "synthetic-2d"
+    write_capture(folder, synthetic.capture(scene))
+    return folder
+
+
+@pytest.fixture()
+def studio(capture_dir):
+    st = Studio(port=sinks.free_port(), captures_dir=capture_dir.parent)
+    yield st
+    st.stop()
+
+
+def _click(studio: Studio, node: str, epc: str) -> None:
+    """Fire the click callbacks Viser registered on a batched tag node, as a browser click would."""
+    handle = studio.server.scene.get_handle_by_name(node)
+    index = studio.picks[node].index(epc)
+    event = SimpleNamespace(client=None, client_id=0, event="click", target=handle, ray_origin=(0, 0, 0),
+                            ray_direction=(0, 0, 1), screen_pos=(0.5, 0.5), instance_index=index,
+                            modifier=None)
+    assert handle._impl.click_cb, f"{node} is not clickable"
+    for entry in handle._impl.click_cb:
+        entry.callback(event)
+
+
+def test_listens_on_loopback_only(studio):
+    assert sinks.listening(studio.port) == ["127.0.0.1"]
+    assert studio.url() == f"http://127.0.0.1:{studio.port}/"
+
+
+def test_capture_scene_graph(studio, capture_dir):
+    est = studio.load_capture(capture_dir)
+    scene = studio.scene
+    get = studio.server.scene.get_handle_by_name
+    for name in ("/shelves/S1", "/antennas/A", "/antennas/A/rotor", "/antennas/A/rotor/panel/beam",
+                 "/tags/references", "/tags/truth", "/tags/located", "/rays", "/errors"):
+        assert get(name) is not None, name
+    assert tuple(get("/antennas/A").position) == pytest.approx(tuple(scene.antennas[0].position_m))
+    located = [t for t in est.tags if t.located]
+    positions = np.asarray(get("/tags/located").batched_positions)
+    assert positions.shape == (len(located), 3)
+    np.testing.assert_allclose(positions, [t.position_m for t in located], atol=1e-5)
+    assert len(get("/tags/truth").batched_positions) == len(scene.targets)
+    assert len(get("/tags/references").batched_positions) == len(scene.references)
+    n_rays = sum(s.bearing_rad is not None for t in est.tags for s in t.spins.values())
+    assert len(get("/rays").points) == n_rays
+    assert "located" in studio.g_summary.content
+
+
+def test_click_a_tag_shows_its_trace(studio, capture_dir):
+    est = studio.load_capture(capture_dir)
+    tag = est.tags[4]
+    _click(studio, "/tags/located", tag.epc)
+    assert studio.selected == tag.epc
+    assert tag.epc in studio.g_tag.content and "bearing" in studio.g_tag.content
+    plot = studio.g_plot
+    assert plot.visible
+    labels = [s["label"] for s in plot.series]
+    assert labels[:1] == ["t (s)"] and {"reads", "in window", "denoised", "parabola", "peak"} <= set(labels)
+    x = np.asarray(plot.data[0])
+    assert np.all(np.diff(x) >= 0) and len(plot.data) == len(plot.series)
+    peak = np.asarray(plot.data[labels.index("peak")])
+    assert np.nanmax(peak) == pytest.approx(tag.spins["A1"].peak_rssi_dbm)
+    # the antenna turns to where it saw the tag
+    w, _, _, z = studio.nodes["/antennas/A/rotor"].wxyz
+    az = 2 * math.atan2(z, w)
+    off = (az - tag.spins["A1"].bearing_rad + math.pi) % (2 * math.pi) - math.pi
+    assert off == pytest.approx(0, abs=1e-6)
+    # a reference tag is clickable too (its raw reads)
+    ref = studio.scene.references[0]
+    _click(studio, "/tags/references", ref.epc)
+    assert studio.selected == ref.epc and ref.epc in studio.g_tag.content
+
+
+def test_layers_toggle(studio, capture_dir):
+    studio.load_capture(capture_dir)
+    studio.g_layers["beam"].value = False
+    studio.set_layer("beam", False)
+    assert studio.server.scene.get_handle_by_name("/antennas/A/rotor/panel/beam").visible is False
+    studio.set_layer("truth", False)
+    assert studio.server.scene.get_handle_by_name("/tags/truth").visible is False
+    studio.set_layer("truth", True)
+    assert studio.server.scene.get_handle_by_name("/tags/truth").visible is True
+
+
+def test_method_choice_and_export(studio, capture_dir, tmp_path):
+    studio.load_capture(capture_dir)
+    studio.method = "wang"
+    est = studio.relocate()
+    assert est.method == "wang"
+    out = studio.export(tmp_path / "est.json")
+    doc = json.loads(out.read_text())
+    assert doc["format"] == "antspin-estimates" and doc["method"] == "wang"
+    assert len(doc["tags"]) == len(studio.scene.targets)
+    csv = studio.export(tmp_path / "est.csv", "csv").read_text().splitlines()
+    assert csv[0].startswith("epc,x_m") and len(csv) == 1 + len(studio.scene.targets)
+
+
+def test_gizmos_move_a_reference_and_rerun(studio):
+    est0 = studio.load_scene(SCENES / "paper-2d.json", seed=2)
+    studio.show_gizmos(True)
+    names = sorted(studio.gizmos)
+    assert any(n.startswith("antenna/") for n in names) and any(n.startswith("ref/") for n in names)
+    ref = studio.scene.references[0]
+    gizmo = studio.gizmos[f"ref/{ref.epc}"]
+    new = ref.position_m + [0.0, 0.0, -0.3]
+    gizmo.position = tuple(new)  # as a drag in the browser would, then its update callbacks
+    for cb in gizmo._impl_aux.update_cb:
+        cb(SimpleNamespace(client=None, client_id=None, target=gizmo, phase="end"))
+    assert studio.scene.tag(ref.epc).position_m == pytest.approx(new)
+    est1 = studio.rerun()
+    assert est1 is not est0
+    assert studio.capture.scene.tag(ref.epc).position_m == pytest.approx(new)
+    a = studio.scene.antennas[0]
+    studio.move_antenna(a.id, a.position_m + [0.1, 0.0, 0.0])
+    assert tuple(studio.server.scene.get_handle_by_name(f"/antennas/{a.id}").position) == pytest.approx(
+        tuple(a.position_m + [0.1, 0.0, 0.0]))
+    est2 = studio.rerun()
+    assert est2.summary()["located"] > 0
+
+
+def test_live_spin_turns_the_antenna(studio):
+    studio.load_scene(SCENES / "paper-2d.json", seed=1, locate=False)
+    s = studio.scene.spins[0]
+    seconds = 40.0
+    studio.scene = dataclasses.replace(studio.scene, spins=[dataclasses.replace(
+        s, t_end_s=s.t_start_s + seconds, sweep_rad=s.sweep_rad * seconds / s.duration_s)])
+    seen = []
+    rotor = studio.nodes["/antennas/A/rotor"]
+    studio.spin(live=True, speed=math.inf)
+    deadline = time.monotonic() + 60
+    while studio.spinning and time.monotonic() < deadline:
+        seen.append(tuple(rotor.wxyz))
+        time.sleep(0.02)
+    assert not studio.spinning
+    assert len(set(seen)) > 3  # it turned while we watched
+    est = studio.estimates
+    assert est is not None and est.summary()["located"] > 0
+    assert studio.server.scene.get_handle_by_name("/tags/located") is not None
+
+
+def test_stops_cleanly(capture_dir):
+    st = Studio(port=sinks.free_port())
+    port = st.port
+    st.load_capture(capture_dir)
+    assert sinks.listening(port)
+    st.stop()
+    time.sleep(0.2)
+    assert not sinks.listening(port)
