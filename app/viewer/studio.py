@@ -55,14 +55,28 @@ def _hex(rgb) -> str:
     return f"#{r:02x}{g:02x}{b:02x}"
 
 
+def _shown(p: Path) -> str:
+    """A path as the dropdowns show it: relative to the repository when inside it."""
+    try:
+        return str(p.resolve().relative_to(ROOT))
+    except ValueError:
+        return str(p)
+
+
+def _resolved(value: str | Path) -> Path:
+    """Back from a dropdown's value to a path (relative ones are the repository's)."""
+    p = Path(value)
+    return p if p.is_absolute() or p.exists() else ROOT / p
+
+
 def list_captures(folder: Path = CAPTURES) -> list[str]:
     if not folder.is_dir():
         return []
-    return sorted(str(p) for p in folder.iterdir() if (p / "capture.json").exists())
+    return sorted(_shown(p) for p in folder.iterdir() if (p / "capture.json").exists())
 
 
 def list_scenes(folder: Path = SCENES) -> list[str]:
-    return sorted(str(p) for p in folder.glob("*.json")) if folder.is_dir() else []
+    return sorted(_shown(p) for p in folder.glob("*.json")) if folder.is_dir() else []
 
 
 class Studio:
@@ -190,12 +204,12 @@ class Studio:
 
     def _capture_chosen(self) -> None:
         if self.g_capture.value != NONE:
-            self.load_capture(self.g_capture.value)
+            self.load_capture(_resolved(self.g_capture.value))
 
     def _spin_from_gui(self) -> None:
         if self.g_scene.value == NONE:
             raise ValueError("no scene to spin (assets/scenes is empty)")
-        self.load_scene(self.g_scene.value, seed=int(self.g_seed.value), locate=False)
+        self.load_scene(_resolved(self.g_scene.value), seed=int(self.g_seed.value), locate=False)
         self.spin(live=True, speed=float(self.g_speed.value))
 
     def _method_chosen(self) -> None:
@@ -756,7 +770,7 @@ def serve(host: str = "127.0.0.1", port: int = 8080, capture: str | None = None,
         else:
             default = scene or next((s for s in list_scenes() if "paper-2d" in s), None)
             if default:
-                studio.load_scene(default)
+                studio.load_scene(_resolved(default))
         while True:
             time.sleep(1.0)
     except KeyboardInterrupt:
