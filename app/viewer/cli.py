@@ -50,8 +50,8 @@ def register(subparsers) -> None:
     out.add_argument("--connect", nargs="?", const=DEFAULT_CONNECT, metavar="ADDR",
                      help=f"send to a running viewer (default {DEFAULT_CONNECT}; a port number works)")
     view.add_argument("--web-port", type=int,
-                      help="with --serve: HTTP port of the web viewer (default: a free one)")
-    view.add_argument("--grpc-port", type=int, help="with --serve: gRPC port (default: free)")
+                      help="with --serve: HTTP port of the web viewer (default 9090, else a free one)")
+    view.add_argument("--grpc-port", type=int, help="with --serve: gRPC port (default 9876, else free)")
     view.add_argument("--live", action="store_true",
                       help="replay a capture as if live (reads streamed, tags located as the beam passes)")
     view.add_argument("--seed", type=int, default=1, help="live spin: simulator seed (default 1)")

@@ -36,10 +36,16 @@ def rerun_binary() -> str:
     return str(exe)
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((LOOPBACK, 0))
-        return int(s.getsockname()[1])
+def free_port(preferred: int = 0) -> int:
+    """``preferred`` when it is free on loopback (a stable address to bookmark), else any."""
+    for port in ([preferred] if preferred else []) + [0]:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            try:
+                s.bind((LOOPBACK, port))
+            except OSError:
+                continue
+            return int(s.getsockname()[1])
+    raise OSError("no free port on loopback")
 
 
 def wait_for_port(port: int, timeout_s: float = 20.0, proc: subprocess.Popen | None = None) -> None:
@@ -134,9 +140,10 @@ def spawn_native(memory_limit: str = "75%") -> RerunProcess:
 
 
 def serve_web(grpc_port: int | None = None, web_port: int | None = None) -> RerunProcess:
-    """The web viewer over HTTP plus its gRPC proxy, both on loopback only."""
-    g = grpc_port or free_port()
-    w = web_port or free_port()
+    """The web viewer over HTTP plus its gRPC proxy, both on loopback only; Rerun's own
+    default ports (9090 web, 9876 gRPC) when they are free."""
+    g = grpc_port or free_port(9876)
+    w = web_port or free_port(9090)
     return start_rerun(["--serve-web", "--web-viewer-port", str(w)], g, w)
 
 
