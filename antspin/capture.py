@@ -509,7 +509,9 @@ def read_capture(path: str | Path) -> Capture:
     try:
         text = file.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise CaptureError(file, "file not found") from None
+        inside = sorted(p.name for p in folder.iterdir() if (p / "capture.json").is_file())
+        hint = f"; captures in this folder: {', '.join(inside)}" if inside else ""
+        raise CaptureError(file, f"file not found: {folder} is not a capture folder{hint}") from None
     except UnicodeDecodeError as e:
         raise CaptureError(file, f"not UTF-8 text ({e.reason})") from None
     try:
