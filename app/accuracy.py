@@ -288,26 +288,36 @@ def bench_accuracy(seeds: int = 10, sweep_seeds: int = 5, out: Path = REPORTS) -
     methods = list(METHODS)
     lines = ["# Accuracy", "",
              f"Each scene simulated with seeds 0..{seeds - 1} (`antspin bench accuracy`); errors over all "
-             "targets of all runs. Position errors of located targets; 'failed' counts targets not "
-             "located. Bearing error per spin against the true azimuth from the spin axis; distance "
-             "error against the true distance from the antenna. Paper figures in the rows marked *paper*.",
-             "", "| scene | method | located | mean cm | median cm | p90 cm | max cm | bearing mean deg | "
-             "distance mean cm |", "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+             "targets of all runs. Position: located targets ('located' counts them). Bearing: per "
+             "spin, against the true azimuth from the spin axis. Distance: per spin, against the true "
+             "distance from the antenna. The *paper* columns are what the method's own paper reports "
+             "for that setting (– where it reports nothing). Why ours differ: README, 'Accuracy'.", ""]
     cdfs: dict[str, dict[str, Errors]] = {}
+    rows: list[tuple[str, str, Errors]] = []
     for path in sorted(SCENES.glob("*.json")):
         scene, params = load_scene(path)
         res = run(scene, params, methods, range(seeds))
         cdfs[path.stem] = res
-        for m, e in res.items():
-            s = stats(e.position_m)
-            lines.append(f"| {path.stem} | `{m}` | {e.total - e.failed}/{e.total} | {_cm(s['mean'])} | "
-                         f"{_cm(s['median'])} | {_cm(s['p90'])} | {_cm(s['max'])} | "
-                         f"{_deg(stats(e.bearing_deg)['mean'])} | {_cm(stats(e.distance_m)['mean'])} |")
-            ref = PAPER.get((path.stem, m))
-            if ref:
-                lines.append(f"| {path.stem} | *paper* ({ref['source']}) | | {_cm(ref['mean'])} | | "
-                             f"{_cm(ref['p90'])} | {_cm(ref['max'])} | {_deg(ref['bearing_deg'])} | "
-                             f"{_cm(ref['distance'])} |")
+        rows += [(path.stem, m, e) for m, e in res.items()]
+    tables = (
+        ("Position error (cm)", "position_m", _cm, ("mean", "p90", "max")),
+        ("Bearing error (deg)", "bearing_deg", _deg, ("bearing_deg",)),
+        ("Distance error (cm)", "distance_m", _cm, ("distance",)),
+    )
+    for title, attr, fmt, paper_keys in tables:
+        paper_cols = [f"paper {k if k in ('mean', 'p90', 'max') else 'mean'}" for k in paper_keys]
+        lines += [f"## {title}", "", "| scene | method | located | mean | median | p90 | max | "
+                  + " | ".join(paper_cols) + " |", "|---|---|---:|" + "---:|" * (4 + len(paper_cols))]
+        for scene_name, m, e in rows:
+            st = stats(getattr(e, attr))
+            ref = PAPER.get((scene_name, m), {})
+            paper = [fmt(ref.get(k)) for k in paper_keys]
+            lines.append(f"| {scene_name} | `{m}` | {e.total - e.failed}/{e.total} | "
+                         + " | ".join(fmt(st[k]) for k in ("mean", "median", "p90", "max")) + " | "
+                         + " | ".join(paper) + " |")
+        lines.append("")
+    lines += ["Sources of the paper figures: " + "; ".join(
+        f"{s} / `{m}`: {r['source']}" for (s, m), r in PAPER.items()) + ".", ""]
     base, params = load_scene(SCENES / "paper-2d.json")
     ss = range(sweep_seeds)
     sweeps = {
@@ -324,7 +334,7 @@ def bench_accuracy(seeds: int = 10, sweep_seeds: int = 5, out: Path = REPORTS) -
                              total=e.total))
     sweeps["references"] = ref_rows
     sweeps["speed"] = sweep(base, params, with_speed, [3.0, 4.0, 6.0], ss)
-    lines += ["", f"## §6.4 sweeps (paper-2d, method `paper`, seeds 0..{sweep_seeds - 1})", ""]
+    lines += [f"## §6.4 sweeps (paper-2d, method `paper`, seeds 0..{sweep_seeds - 1})", ""]
     for key, rows in sweeps.items():
         lines += [f"### {key}", "", "| value | located | mean cm | median cm | p90 cm | max cm |",
                   "|---|---:|---:|---:|---:|---:|"]
