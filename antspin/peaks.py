@@ -46,9 +46,12 @@ class PeakParams:
     ``window_deg``: half-width of the interception window; 15 deg equals the paper's ±5 s
     at 3 deg/s and keeps the top of a 65–70 deg beam, where a parabola fits the lobe.
 
-    ``wavelet``/``level``/``threshold``: Donoho–Johnstone wavelet shrinkage (IEEE Trans.
-    Inf. Theory 41(3), 1995): noise sigma from the median absolute deviation of the finest
-    details, the universal threshold sigma*sqrt(2 ln N), soft thresholding. ``sym4`` is the
+    ``wavelet``/``level``/``threshold``/``threshold_rule``: Donoho–Johnstone wavelet
+    shrinkage (IEEE Trans. Inf. Theory 41(3), 1995): noise sigma from the median absolute
+    deviation of the finest details; the ``universal`` threshold sigma*sqrt(2 ln N) (the
+    default: with high probability it removes all the noise, keeping the curve smooth for
+    the parabola) or the ``minimax`` one (Biometrika 81(3), 1994; sigma*(0.3936 + 0.1829
+    log2 N), gentler); ``soft`` thresholding. ``sym4`` is the
     near-symmetric Daubechies family, so smoothing does not shift the peak; level 3 (capped
     by the data length) removes read-to-read jitter but not the lobe's shape.
     """
@@ -60,6 +63,7 @@ class PeakParams:
     wavelet: str = "sym4"
     level: int = 3
     threshold: str = "soft"
+    threshold_rule: str = "universal"
     min_reads: int = 5
 
 
@@ -151,12 +155,13 @@ def intercept_window(t_s: np.ndarray, rssi_dbm: np.ndarray, half_width_s: float
 
 
 def wavelet_denoise(rssi_dbm: np.ndarray, wavelet: str = "sym4", level: int = 3,
-                    threshold: str = "soft") -> np.ndarray:
+                    threshold: str = "soft", rule: str = "universal") -> np.ndarray:
     """§5.2, Fig. 10: 1-D discrete wavelet denoising with PyWavelets.
 
     Decompose to ``level`` (capped by the length), estimate the noise from the finest
-    detail coefficients (MAD / 0.6745), shrink every detail level with the universal
-    threshold sigma*sqrt(2 ln N), and reconstruct. Noise-free input comes back unchanged.
+    detail coefficients (MAD / 0.6745), shrink every detail level with the ``universal``
+    threshold sigma*sqrt(2 ln N) or the ``minimax`` one, and reconstruct. Noise-free input
+    comes back unchanged.
     """
     y = np.asarray(rssi_dbm, dtype=float)
     w = pywt.Wavelet(wavelet)
@@ -165,7 +170,12 @@ def wavelet_denoise(rssi_dbm: np.ndarray, wavelet: str = "sym4", level: int = 3,
         return y.copy()
     coeffs = pywt.wavedec(y, w, mode="symmetric", level=level)
     sigma = np.median(np.abs(coeffs[-1])) / 0.6745
-    lam = sigma * math.sqrt(2.0 * math.log(y.size))
+    if rule == "universal":
+        lam = sigma * math.sqrt(2.0 * math.log(y.size))
+    elif rule == "minimax":
+        lam = sigma * (0.3936 + 0.1829 * math.log2(y.size)) if y.size > 32 else 0.0
+    else:
+        raise ValueError(f"threshold rule must be 'universal' or 'minimax', not {rule!r}")
     coeffs[1:] = [pywt.threshold(c, lam, mode=threshold) for c in coeffs[1:]]
     return pywt.waverec(coeffs, w, mode="symmetric")[: y.size]
 
@@ -226,7 +236,8 @@ def fit_peak(t_s: np.ndarray, rssi_dbm: np.ndarray, spin: Spin,
                       f"(need {params.min_reads})", block, kept, window)
     order = np.argsort(t_u[kept], kind="stable")
     tk = t_u[kept][order]
-    yk = wavelet_denoise(rssi_dbm[kept][order], params.wavelet, params.level, params.threshold)
+    yk = wavelet_denoise(rssi_dbm[kept][order], params.wavelet, params.level, params.threshold,
+                         params.threshold_rule)
     t_ref = float(np.mean(tk))
     if np.ptp(tk) <= 0:
         return failed("fit_failed", "all reads in the window share one timestamp", block, kept,

@@ -189,6 +189,11 @@ def test_wavelet_denoise_noise_free_unchanged_noisy_smoothed():
     assert wavelet_denoise(clean) == pytest.approx(clean, abs=0.05)
     noisy = clean + np.random.default_rng(0).normal(0, 1.0, t.size)
     assert np.std(wavelet_denoise(noisy) - clean) < 0.7 * np.std(noisy - clean)
+    gentle = wavelet_denoise(noisy, rule="minimax")
+    assert np.std(gentle - clean) < np.std(noisy - clean)
+    assert np.std(gentle - noisy) < np.std(wavelet_denoise(noisy) - noisy)  # removes less
+    with pytest.raises(ValueError, match="threshold rule"):
+        wavelet_denoise(noisy, rule="sure")
 
 
 def test_read_all_round_is_cut_opposite_the_peak():
