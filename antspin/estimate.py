@@ -35,6 +35,7 @@ FLAGS = {
     "distance_short": "the distance is shorter than the bearing's reach; nearest point used",
     "needs_two_antennas": "3-D needs the tag seen from two antenna positions",
     "rays_parallel": "the two bearings do not cross in front of both antennas",
+    "phase_unavailable": "too few carriers with phase to range by phase; path loss (Eq. 14) used",
     "no_phase": "the capture has no phase for this tag",
     "no_channel": "reads carry no carrier frequency, so phases cannot be paired",
     "single_channel": "fewer than two carrier frequencies near the bearing",

@@ -7,12 +7,13 @@ registry so the command line, viewers and benchmarks pick a method by its name.
 from __future__ import annotations
 
 from .base import Method
+from .multichannel import MultichannelMethod
 from .paper import PaperAoA3D, PaperMethod, PaperSphere3D
 from .wang import WangMethod
 
 #: Every method, by its registry name.
 METHODS: dict[str, type[Method]] = {
-    cls.name: cls for cls in (PaperMethod, PaperAoA3D, PaperSphere3D, WangMethod)
+    cls.name: cls for cls in (PaperMethod, PaperAoA3D, PaperSphere3D, WangMethod, MultichannelMethod)
 }
 
 
