@@ -66,6 +66,11 @@ class PeakParams:
     threshold_rule: str = "universal"
     min_reads: int = 5
 
+    @classmethod
+    def coerce(cls, value: PeakParams | dict) -> PeakParams:
+        """Options given as a dict (JSON, command line) become `PeakParams`."""
+        return cls(**value) if isinstance(value, dict) else value
+
 
 @dataclass(frozen=True)
 class PeakFit:

@@ -208,3 +208,10 @@ def test_references_option_restricts_the_pair():
     assert all("reference_missing" in t.flags for t in est.tags)
     est = get_method("paper", references=tuple(front)).locate(S.capture(scene))
     assert all(t.located == (t.plane == "front") for t in est.tags)
+
+
+@pytest.mark.parametrize("name", ["paper", "wang", "multichannel"])
+def test_peak_options_as_a_dict(name):
+    m = get_method(name, peaks={"window_deg": 10.0, "gap_deg": 4.0})
+    assert m.options.peaks.window_deg == 10.0 and m.options.peaks.gap_deg == 4.0
+    assert get_method(name, peaks={"window_deg": 10.0}).locate(S.capture(S.scene_2d())).summary()["located"] > 0

@@ -44,7 +44,7 @@ from ..peaks import PeakParams
 from ..reads import Reads
 from ..scene import Antenna, Plane, Tag
 from .base import Method, SpinView, new_estimate, spin_views
-from .paper import PaperMethod, _Peak, choose_reference_pair, reference_distance, theoretical_peak_time
+from .paper import _Peak, choose_reference_pair, reference_distance, spin_peaks, theoretical_peak_time
 
 SPEED_OF_LIGHT_M_S = 299_792_458.0
 
@@ -106,8 +106,7 @@ class MultichannelOptions:
     max_distance_m: float = 20.0
 
     def __post_init__(self):
-        if isinstance(self.peaks, dict):
-            object.__setattr__(self, "peaks", PeakParams(**self.peaks))
+        object.__setattr__(self, "peaks", PeakParams.coerce(self.peaks))
 
 
 class MultichannelMethod(Method):
@@ -115,9 +114,6 @@ class MultichannelMethod(Method):
     summary = "ours: ANTspin bearing (all references) + phase slope across the hopping channels"
     reference = "this project; multi-frequency phase ranging after Zhou & Griffin, IEEE AWPL 2012"
     Options = MultichannelOptions
-
-    def _peaks(self, view: SpinView, capture: Capture) -> dict[str, _Peak]:
-        return PaperMethod(peaks=self.options.peaks)._peaks(view, capture)
 
     # -------------------------------------------------------------------- per spin
 
@@ -279,7 +275,7 @@ class MultichannelMethod(Method):
     def locate(self, capture: Capture) -> Estimates:
         scene = capture.scene
         views = {v.spin.id: v for v in spin_views(capture)}
-        peaks = {sid: self._peaks(v, capture) for sid, v in views.items()}
+        peaks = {sid: spin_peaks(v, capture, self.options.peaks) for sid, v in views.items()}
         corrections = {sid: self._spin_correction(v, peaks[sid], scene.references)
                        for sid, v in views.items()}
         tags = []

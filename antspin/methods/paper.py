@@ -101,8 +101,7 @@ class PaperOptions:
             raise ValueError(f"branch must be 'below' or 'above', not {self.branch!r}")
         if self.variant_3d not in ("aoa", "sphere", "eq18"):
             raise ValueError(f"variant_3d must be 'aoa', 'sphere' or 'eq18', not {self.variant_3d!r}")
-        if isinstance(self.peaks, dict):
-            object.__setattr__(self, "peaks", PeakParams(**self.peaks))
+        object.__setattr__(self, "peaks", PeakParams.coerce(self.peaks))
 
 
 @dataclass
@@ -111,6 +110,20 @@ class _Peak:
 
     est: SpinEstimate
     t_s: float | None  # observed T_Tag (None: no peak)
+
+
+def spin_peaks(view: SpinView, capture: Capture, params: PeakParams) -> dict[str, _Peak]:
+    """§5.2 (`antspin.peaks.fit_peak`) on every tag read in one spin, by EPC."""
+    reads, out = capture.reads, {}
+    for epc, idx in view.reads.items():
+        fit = fit_peak(reads.t_s[idx], reads.rssi_dbm[idx], view.spin, params)
+        est = SpinEstimate(spin=view.spin.id, peak_t_s=fit.peak_t_s, peak_rssi_dbm=fit.peak_rssi_dbm,
+                           fit=fit)
+        if fit.flag:
+            est.flags.append(fit.flag)
+            est.details["reason"] = fit.reason
+        out[epc] = _Peak(est, fit.peak_t_s)
+    return out
 
 
 class PaperMethod(Method):
@@ -122,17 +135,7 @@ class PaperMethod(Method):
     # -------------------------------------------------------------------- per spin
 
     def _peaks(self, view: SpinView, capture: Capture) -> dict[str, _Peak]:
-        """§5.2 on every tag read in this spin."""
-        reads, out = capture.reads, {}
-        for epc, idx in view.reads.items():
-            fit = fit_peak(reads.t_s[idx], reads.rssi_dbm[idx], view.spin, self.options.peaks)
-            est = SpinEstimate(spin=view.spin.id, peak_t_s=fit.peak_t_s,
-                               peak_rssi_dbm=fit.peak_rssi_dbm, fit=fit)
-            if fit.flag:
-                est.flags.append(fit.flag)
-                est.details["reason"] = fit.reason
-            out[epc] = _Peak(est, fit.peak_t_s)
-        return out
+        return spin_peaks(view, capture, self.options.peaks)
 
     def _observe(self, tag: TagEstimate, target: Tag, view: SpinView, peaks: dict[str, _Peak],
                  scene: Scene) -> SpinEstimate | None:

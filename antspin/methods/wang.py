@@ -92,6 +92,9 @@ class WangOptions:
     peaks: PeakParams = field(default_factory=PeakParams)
     branch: str = "below"
 
+    def __post_init__(self):
+        object.__setattr__(self, "peaks", PeakParams.coerce(self.peaks))
+
 
 class WangMethod(Method):
     name = "wang"
