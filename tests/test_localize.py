@@ -214,4 +214,5 @@ def test_references_option_restricts_the_pair():
 def test_peak_options_as_a_dict(name):
     m = get_method(name, peaks={"window_deg": 10.0, "gap_deg": 4.0})
     assert m.options.peaks.window_deg == 10.0 and m.options.peaks.gap_deg == 4.0
-    assert get_method(name, peaks={"window_deg": 10.0}).locate(S.capture(S.scene_2d())).summary()["located"] > 0
+    est = get_method(name, peaks={"window_deg": 10.0}).locate(S.capture(S.scene_2d()))
+    assert est.summary()["located"] > 0
