@@ -139,10 +139,12 @@ class Scene:
     def targets(self) -> list[Tag]:
         return [t for t in self.tags if not t.is_reference]
 
-    def references_for(self, target: Tag) -> list[Tag]:
+    def references_for(self, target: Tag, references: list[Tag] | None = None) -> list[Tag]:
         """References that serve ``target``: those on its plane and those without a plane.
 
         Capture format: a reference with a ``plane`` serves that plane's targets (one tag
-        array); references without one serve every target.
+        array); references without one serve every target. Pass ``references`` (this
+        scene's, computed once) when asking for many targets.
         """
-        return [r for r in self.references if r.plane is None or r.plane == target.plane]
+        refs = self.references if references is None else references
+        return [r for r in refs if r.plane is None or r.plane == target.plane]

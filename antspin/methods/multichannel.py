@@ -52,10 +52,11 @@ SPEED_OF_LIGHT_M_S = 299_792_458.0
 def channel_phasors(phase_rad: np.ndarray, channel_mhz: np.ndarray) -> dict[float, complex]:
     """Mean unit phasor of the reads on each carrier (NaNs dropped)."""
     ok = ~np.isnan(phase_rad) & ~np.isnan(channel_mhz)
-    out = {}
-    for f in np.unique(channel_mhz[ok]):
-        out[float(f)] = complex(np.mean(np.exp(1j * phase_rad[ok][channel_mhz[ok] == f])))
-    return out
+    carriers, which = np.unique(channel_mhz[ok], return_inverse=True)
+    sums = np.zeros(carriers.size, dtype=complex)
+    np.add.at(sums, which, np.exp(1j * phase_rad[ok]))
+    counts = np.bincount(which, minlength=carriers.size)
+    return {float(f): complex(z / n) for f, z, n in zip(carriers, sums, counts, strict=True)}
 
 
 def phase_slope_range(target: dict[float, complex], reference: dict[float, complex],
@@ -127,12 +128,19 @@ class MultichannelMethod(Method):
         spread = float(np.std(offsets) / math.sqrt(len(offsets))) if len(offsets) > 1 else 0.0
         return float(np.median(offsets)), spread
 
-    def _phasors(self, reads: Reads, idx: np.ndarray, peak: _Peak) -> dict[float, complex]:
-        kept = idx[peak.est.fit.kept] if peak.est.fit is not None else idx[:0]
-        return channel_phasors(reads.phase_rad[kept], reads.channel_mhz[kept])
+    @staticmethod
+    def _phasors(reads: Reads, view: SpinView, epc: str, peak: _Peak,
+                 cache: dict[str, dict[float, complex]]) -> dict[float, complex]:
+        """Per-carrier phasors of the reads in a tag's §5.2 window, once per tag and spin."""
+        if epc not in cache:
+            idx = view.reads[epc]
+            kept = idx[peak.est.fit.kept] if peak.est.fit is not None else idx[:0]
+            cache[epc] = channel_phasors(reads.phase_rad[kept], reads.channel_mhz[kept])
+        return cache[epc]
 
     def _observe(self, tag: TagEstimate, target: Tag, view: SpinView, peaks: dict[str, _Peak],
-                 correction: tuple[float, float], capture: Capture) -> None:
+                 correction: tuple[float, float], capture: Capture,
+                 phasors: dict[str, dict[float, complex]], serving: list[Tag]) -> None:
         mine = peaks.get(target.epc)
         if mine is None:
             return
@@ -150,12 +158,11 @@ class MultichannelMethod(Method):
         rate = spin.rate_rad_s
         var_t = vertex_time_variance(est.fit) + offset_se_s**2
         est.details.update(time_correction_s=offset_s, bearing_sd_deg=math.degrees(rate * math.sqrt(var_t)))
-        refs = [r for r in capture.scene.references_for(target)
-                if r.epc in peaks and peaks[r.epc].t_s is not None]
-        mine_ph = self._phasors(capture.reads, view.reads[target.epc], mine)
+        refs = [r for r in serving if r.epc in peaks and peaks[r.epc].t_s is not None]
+        mine_ph = self._phasors(capture.reads, view, target.epc, mine, phasors)
         ranges = []
         for r in refs:
-            got = phase_slope_range(mine_ph, self._phasors(capture.reads, view.reads[r.epc], peaks[r.epc]),
+            got = phase_slope_range(mine_ph, self._phasors(capture.reads, view, r.epc, peaks[r.epc], phasors),
                                     reference_distance(view.antenna, r), self.options.min_channels)
             if got is not None:
                 ranges.append(got)
@@ -278,11 +285,14 @@ class MultichannelMethod(Method):
         peaks = {sid: spin_peaks(v, capture, self.options.peaks) for sid, v in views.items()}
         corrections = {sid: self._spin_correction(v, peaks[sid], scene.references)
                        for sid, v in views.items()}
-        tags = []
+        phasors: dict[str, dict] = {sid: {} for sid in views}
+        tags, references = [], scene.references
         for target in scene.targets:
             tag = new_estimate(target)
+            serving = scene.references_for(target, references)
             for sid, view in views.items():
-                self._observe(tag, target, view, peaks[sid], corrections[sid], capture)
+                self._observe(tag, target, view, peaks[sid], corrections[sid], capture, phasors[sid],
+                              serving)
             if not tag.spins:
                 tag.flag("not_read", "no reads in any spin")
             elif target.plane is not None:

@@ -138,7 +138,7 @@ class PaperMethod(Method):
         return spin_peaks(view, capture, self.options.peaks)
 
     def _observe(self, tag: TagEstimate, target: Tag, view: SpinView, peaks: dict[str, _Peak],
-                 scene: Scene) -> SpinEstimate | None:
+                 scene: Scene, serving: list[Tag]) -> SpinEstimate | None:
         """Bearing (Eq. 8–9) and distance (Eq. 11–14) of one target in one spin."""
         mine = peaks.get(target.epc)
         if mine is None:
@@ -149,7 +149,7 @@ class PaperMethod(Method):
             tag.flag(est.flags[0], f"spin {spin.id}: {est.details.get('reason')}")
             return None
         allowed = self.options.references
-        refs = [(r, peaks[r.epc]) for r in scene.references_for(target)
+        refs = [(r, peaks[r.epc]) for r in serving
                 if r.epc in peaks and peaks[r.epc].t_s is not None
                 and (allowed is None or r.epc in allowed)]
         t_tag = mine.t_s
@@ -166,7 +166,7 @@ class PaperMethod(Method):
         pair = choose_reference_pair(candidates)
         if pair is None:
             tag.flag("reference_missing", f"spin {spin.id}: {len(refs)} usable reference peak(s)"
-                     f" among {[r.epc for r in scene.references_for(target)]}")
+                     f" among {[r.epc for r in serving]}")
             return est
         (r1, d1), (r2, d2) = candidates[pair[0]], candidates[pair[1]]
         p1, p2 = peaks[r1.epc].est.peak_rssi_dbm, peaks[r2.epc].est.peak_rssi_dbm
@@ -253,11 +253,12 @@ class PaperMethod(Method):
         scene = capture.scene
         views = {v.spin.id: v for v in spin_views(capture)}
         peaks = {sid: self._peaks(v, capture) for sid, v in views.items()}
-        tags = []
+        tags, references = [], scene.references
         for target in scene.targets:
             tag = new_estimate(target)
+            serving = scene.references_for(target, references)
             for sid, view in views.items():
-                self._observe(tag, target, view, peaks[sid], scene)
+                self._observe(tag, target, view, peaks[sid], scene, serving)
             if not tag.spins:
                 tag.flag("not_read", "no reads in any spin")
             elif target.plane is not None:
