@@ -133,6 +133,12 @@ def main(argv: list[str] | None = None) -> int:
     made = []
     if args.only in (None, "rerun"):
         made.append(rerun_shot(capture, est, tag, args.time, args.out / "rerun-paper-2d.png"))
+        # our estimator in 3-D: both antennas' rays and each tag's 2-sigma ellipsoid
+        scene3, params3 = load_scene(SCENE.parent / "paper-3d.json")
+        cap3 = simulate(scene3, params3, seed=args.seed)
+        est3 = get_method("multichannel").locate(cap3)
+        made.append(rerun_shot(cap3, est3, showcase_tag(cap3, est3, 1e9), scene3.spins[-1].t_end_s,
+                               args.out / "rerun-paper-3d-multichannel.png"))
     if args.only in (None, "studio"):
         why = browser.why_not()
         if why:

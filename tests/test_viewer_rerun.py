@@ -381,3 +381,27 @@ def test_spawned_viewer_binds_loopback(tmp_path):
         rec.log("world/p", rr.Points3D([[0, 0, 0]]))
         rec.flush()
     assert not sinks.listening(v.grpc_port)
+
+
+def test_uncertainty_ellipsoids(tmp_path):
+    # the math: principal axes and 2-sigma half sizes of a rotated covariance
+    rot = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    cov = rot @ np.diag([0.01**2, 0.03**2, 0.0]) @ rot.T
+    half, quat = rv.uncertainty_ellipsoids(cov[None])
+    assert sorted(half[0]) == pytest.approx([0.002, 0.02, 0.06])
+    from scipy.spatial.transform import Rotation
+
+    axes = Rotation.from_quat(quat[0]).as_matrix()
+    assert np.all(np.linalg.det(axes) > 0)
+    longest = axes[:, int(np.argmax(half[0]))]
+    assert abs(longest @ rot[:, 1]) == pytest.approx(1.0, abs=1e-6)
+    # and in the recording: one ellipsoid per located tag of a method with covariances
+    fcc = tuple(902.75 + 0.5 * k for k in range(50))
+    cap = synthetic.capture(synthetic.scene_2d(), channels_mhz=fcc)
+    est = get_method("multichannel").locate(cap)
+    rv.save_rrd(tmp_path / "m.rrd", cap, est)
+    rows = _temporal_rows(_chunks(tmp_path / "m.rrd")["/world/tags/uncertainty"], "Ellipsoids3D:centers")
+    assert len(rows[-1][1]) == sum(t.located for t in est.tags)
+    # the baselines carry no covariance, so no ellipsoids
+    rv.save_rrd(tmp_path / "p.rrd", cap, get_method("paper").locate(cap))
+    assert "/world/tags/uncertainty" not in _chunks(tmp_path / "p.rrd")

@@ -372,6 +372,7 @@ def log_estimates(rec, capture: Capture, estimates: Estimates, bin_s: float = 0.
                 *rr.LineStrips3D.columns(strips=strips[eidx]).partition(n_err)])
             rec.log("world/tags/errors", rr.LineStrips3D.from_fields(colors=[(*model.ERROR_LINE, 255)],
                                                                       radii=0.004), static=True)
+        log_uncertainty(rec, [tags[k] for k in order], steps, counts)
     failed = [t for t in estimates.tags if not t.located and t.truth_m is not None]
     if failed:
         rec.log("world/tags/failed", rr.Points3D(
@@ -390,6 +391,37 @@ def log_estimates(rec, capture: Capture, estimates: Estimates, bin_s: float = 0.
             *rr.LineStrips3D.columns(strips=strips[idx]).partition(counts)])
         rec.log(f"world/rays/{sid}", rr.LineStrips3D.from_fields(colors=[(*model.RAY, 150)], radii=0.0025),
                 static=True)
+
+
+def uncertainty_ellipsoids(covariances: np.ndarray, sigmas: float = 2.0, min_half_m: float = 0.002
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """Half-sizes (``sigmas`` standard deviations along each principal axis, at least
+    ``min_half_m`` so a flat 2-D covariance still shows as a disc) and xyzw quaternions."""
+    from scipy.spatial.transform import Rotation
+
+    values, vectors = np.linalg.eigh((covariances + np.swapaxes(covariances, 1, 2)) / 2)
+    half = np.maximum(sigmas * np.sqrt(np.clip(values, 0.0, None)), min_half_m)
+    flip = np.linalg.det(vectors) < 0
+    vectors[flip, :, 0] *= -1  # a proper rotation
+    return half.astype(np.float32), Rotation.from_matrix(vectors).as_quat().astype(np.float32)
+
+
+def log_uncertainty(rec, tags_in_order, steps: np.ndarray, counts: np.ndarray) -> None:
+    """``world/tags/uncertainty``: the 2-sigma ellipsoid of each located tag that has a
+    covariance, appearing with the tag (same snapshots as ``world/tags/located``)."""
+    import rerun as rr
+
+    has = [k for k, t in enumerate(tags_in_order) if t.covariance_m2 is not None]
+    if not has:
+        return
+    centres = np.array([tags_in_order[k].position_m for k in has], dtype=np.float32)
+    half, quat = uncertainty_ellipsoids(np.array([tags_in_order[k].covariance_m2 for k in has]))
+    n = np.searchsorted(np.array(has), counts, side="left")
+    idx = np.concatenate([np.arange(c) for c in n])
+    cols = rr.Ellipsoids3D.columns(centers=centres[idx], half_sizes=half[idx], quaternions=quat[idx])
+    rec.send_columns("world/tags/uncertainty", indexes=[_Times(steps)], columns=[*cols.partition(n)])
+    rec.log("world/tags/uncertainty", rr.Ellipsoids3D.from_fields(
+        colors=[(255, 255, 255, 70)], fill_mode=rr.components.FillMode.Solid), static=True)
 
 
 def log_read_flashes(rec, capture: Capture, bin_s: float = READ_BIN_S) -> None:
