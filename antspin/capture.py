@@ -332,7 +332,9 @@ def _check_field_counts(file: Path, n_fields: int) -> int | None:
     ends = np.append(newlines, data.size) if unterminated else newlines
     commas = np.flatnonzero(data == 44)
     per_line = np.diff(np.concatenate([[0], np.searchsorted(commas, ends)]))
-    blank = np.diff(np.concatenate([[-1], ends])) <= 1  # empty lines
+    length = np.diff(np.concatenate([[-1], ends]))
+    crlf = (length == 2) & (data[np.maximum(ends - 1, 0)] == 13)
+    blank = (length <= 1) | crlf  # empty lines, LF or CRLF
     bad = np.flatnonzero((per_line != n_fields - 1) & ~blank)
     if unterminated and bad.size and bad[-1] == ends.size - 1 and per_line[-1] < n_fields - 1:
         bad = bad[:-1]
@@ -353,7 +355,7 @@ def _csv_table(file: Path, header: tuple[str, ...], numeric: tuple[str, ...],
     first offending line so that the error can name it.
     """
     try:
-        with open(file, encoding="utf-8", newline="") as fh:
+        with open(file, encoding="utf-8-sig", newline="") as fh:  # a spreadsheet's BOM is fine
             first = fh.readline().rstrip("\r\n")
     except FileNotFoundError:
         raise CaptureError(file, "file not found") from None
@@ -369,16 +371,20 @@ def _csv_table(file: Path, header: tuple[str, ...], numeric: tuple[str, ...],
         warnings.append(f"{file}: the last line is incomplete (cut short mid-write); ignored")
     text_cols = [c for c in columns if c not in numeric]
     kwargs = dict(skip_blank_lines=False, keep_default_na=False, na_values=[""], engine="c",
-                  nrows=nrows)
+                  nrows=nrows, encoding="utf-8-sig")
+    # names as the header spells them (pandas keeps spaces around them; the check strips them)
+    raw_names = first.split(",")
+    strip = {raw: raw.strip() for raw in raw_names}
+    kwargs["dtype"] = {raw: (str if strip[raw] in text_cols else "float64") for raw in raw_names}
     try:
-        df = pd.read_csv(file, dtype={**{c: str for c in text_cols},
-                                      **{c: "float64" for c in numeric}}, **kwargs)
+        df = pd.read_csv(file, **kwargs).rename(columns=strip)
     except pd.errors.ParserError as e:
         m = re.search(r"line (\d+)", str(e))
         raise CaptureError(file, f"wrong number of fields ({e})".replace("\n", " "),
                            line=int(m.group(1)) if m else None) from None
     except (ValueError, TypeError):
-        df = pd.read_csv(file, dtype=str, **kwargs)
+        kwargs["dtype"] = str
+        df = pd.read_csv(file, **kwargs).rename(columns=strip)
         for name in numeric:
             raw = df[name]
             num = pd.to_numeric(raw, errors="coerce")
@@ -487,7 +493,7 @@ def read_scene(path: str | Path) -> Scene:
     if file.is_dir():
         file = file / "capture.json"
     try:
-        text = file.read_text(encoding="utf-8")
+        text = file.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         raise CaptureError(file, "file not found") from None
     except (UnicodeDecodeError, IsADirectoryError) as e:
@@ -507,7 +513,7 @@ def read_capture(path: str | Path) -> Capture:
     warnings: list[str] = []
     file = folder / "capture.json"
     try:
-        text = file.read_text(encoding="utf-8")
+        text = file.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         inside = sorted(p.name for p in folder.iterdir() if (p / "capture.json").is_file())
         hint = f"; captures in this folder: {', '.join(inside)}" if inside else ""

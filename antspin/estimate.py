@@ -90,6 +90,19 @@ def _num(x: float | None, digits: int = 4) -> float | None:
     return None if x is None or not math.isfinite(x) else round(float(x), digits)
 
 
+def _finite(doc: Any) -> Any:
+    """JSON has no NaN or infinity: they become null; numpy scalars become Python numbers."""
+    if isinstance(doc, dict):
+        return {k: _finite(v) for k, v in doc.items()}
+    if isinstance(doc, list | tuple):
+        return [_finite(v) for v in doc]
+    if isinstance(doc, np.generic):
+        doc = doc.item()
+    if isinstance(doc, float) and not math.isfinite(doc):
+        return None
+    return doc
+
+
 def _degrees(x: float | None) -> float | None:
     return None if x is None else _num(math.degrees(x) % 360.0, 3)
 
@@ -144,13 +157,14 @@ class Estimates:
                 doc["error_m"] = _num(t.error_m)
             return doc
 
-        return {"format": FORMAT, "version": VERSION, "method": self.method,
-                "tags": [tag_doc(t) for t in self.tags],
-                "references": [tag_doc(t) for t in self.references],
-                "summary": self.summary(), "options": self.options}
+        return _finite({"format": FORMAT, "version": VERSION, "method": self.method,
+                        "tags": [tag_doc(t) for t in self.tags],
+                        "references": [tag_doc(t) for t in self.references],
+                        "summary": self.summary(), "options": self.options})
 
     def write_json(self, path: str | Path) -> None:
-        Path(path).write_text(json.dumps(self.to_json(), indent=1) + "\n", encoding="utf-8")
+        Path(path).write_text(json.dumps(self.to_json(), indent=1, allow_nan=False) + "\n",
+                              encoding="utf-8")
 
     def write_csv(self, path: str | Path) -> None:
         """One row per target: position in metres, error, flags (';'-separated)."""

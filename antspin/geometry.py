@@ -185,12 +185,20 @@ def sphere_loop(d1_m: float, d2_m: float, baseline_m: float) -> tuple[float, flo
 
 
 def eq18_x(d1_m: float, d2_m: float, loop_radius_m: float, alpha1_rad: float,
-           alpha2_rad: float) -> float:
+           alpha2_rad: float, y_loop_m: float | None = None, baseline_m: float | None = None) -> float:
     """Eq. 18: X_T = [sqrt(d1^2 - r^2) tan(alpha1) + sqrt(d2^2 - r^2) tan(alpha2)] / 2, the
-    mean of the two antennas' bearings projected onto the loop's plane."""
+    mean of the two antennas' bearings projected onto the loop's plane.
+
+    sqrt(d1^2 - r^2) is |y| and sqrt(d2^2 - r^2) is |L' - y|: the paper's tags lie between
+    the antennas, where both are positive. Given ``y_loop_m`` and ``baseline_m`` the signed
+    lengths are used, so a tag beyond A or B is placed right too."""
     r2 = loop_radius_m**2
-    return (math.sqrt(max(d1_m**2 - r2, 0.0)) * math.tan(alpha1_rad)
-            + math.sqrt(max(d2_m**2 - r2, 0.0)) * math.tan(alpha2_rad)) / 2.0
+    along1 = math.sqrt(max(d1_m**2 - r2, 0.0))
+    along2 = math.sqrt(max(d2_m**2 - r2, 0.0))
+    if y_loop_m is not None and baseline_m is not None:
+        along1 = math.copysign(along1, y_loop_m)
+        along2 = math.copysign(along2, baseline_m - y_loop_m)
+    return (along1 * math.tan(alpha1_rad) + along2 * math.tan(alpha2_rad)) / 2.0
 
 
 def z_on_loop(x_m: float, loop_radius_m: float, branch: str = "below") -> tuple[float, bool]:

@@ -46,8 +46,10 @@ class LiveLocator:
     ``passed_drop_db``: 6 dB two-way is the one-way -3 dB edge of the beam.
     """
 
-    def __init__(self, scene: Scene, method: str = "paper", passed_drop_db: float = 6.0, **options):
+    def __init__(self, scene: Scene, method: str = "paper", passed_drop_db: float = 6.0,
+                 motion: dict[str, tuple[np.ndarray, np.ndarray]] | None = None, **options):
         self.scene = scene
+        self.motion = motion if motion is not None else {}  # encoder reports, as Capture.motion
         self.passed_drop_db = passed_drop_db
         self.method = get_method(method, **options)
         self._peaks = getattr(self.method.options, "peaks", None) or PeakParams()
@@ -130,7 +132,8 @@ class LiveLocator:
         tags = [t for t in self.scene.tags if t.epc in epcs and (t.is_reference or t in targets)]
         reads = self.reads()
         keep = np.isin(np.asarray(reads.epcs, dtype=object)[reads.epc], list(epcs)) if len(reads) else []
-        sub = Capture(dataclasses.replace(self.scene, tags=tags), reads.take(keep) if len(reads) else reads)
+        sub = Capture(dataclasses.replace(self.scene, tags=tags), reads.take(keep) if len(reads) else reads,
+                      motion=self.motion)
         est = self.method.locate(sub)
         for t in est.tags:
             self._located[t.epc] = t

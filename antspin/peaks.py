@@ -244,10 +244,13 @@ def fit_peak(t_s: np.ndarray, rssi_dbm: np.ndarray, spin: Spin,
     yk = wavelet_denoise(rssi_dbm[kept][order], params.wavelet, params.level, params.threshold,
                          params.threshold_rule)
     t_ref = float(np.mean(tk))
-    if np.ptp(tk) <= 0:
-        return failed("fit_failed", "all reads in the window share one timestamp", block, kept,
-                      window)
-    a, b, c = fit_quadratic(tk - t_ref, yk)
+    if np.unique(tk).size < 3:  # a parabola needs three distinct times (coarse clocks)
+        return failed("fit_failed", f"the window's reads have {np.unique(tk).size} distinct "
+                      "timestamp(s); a parabola needs 3", block, kept, window)
+    try:
+        a, b, c = fit_quadratic(tk - t_ref, yk)
+    except np.linalg.LinAlgError:
+        return failed("fit_failed", "the least-squares system is singular", block, kept, window)
     if not a < 0:
         return PeakFit(None, None, (a, b, c), t_ref, window, t_u, rssi_dbm, block, kept, yk,
                        turn, "no_peak", f"the fitted parabola opens upward (a={a:.3g} dB/s^2)")

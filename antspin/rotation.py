@@ -49,16 +49,24 @@ class Rotation:
         s = self.spin
         if self.motion_t_s is None:
             return s.sweep_rad * (np.asarray(t_s, dtype=float) - s.t_start_s) / s.duration_s
-        az = np.interp(t_s, self.motion_t_s, self.motion_azimuth_rad)
-        az0 = np.interp(s.t_start_s, self.motion_t_s, self.motion_azimuth_rad)
-        return s.direction * (az - az0)
+        return s.direction * (self._motion_azimuth(t_s) - self._motion_azimuth(s.t_start_s))
+
+    def _motion_azimuth(self, t_s):
+        """Encoder azimuth at ``t_s``: interpolated between reports, extended at the spin's
+        nominal rate beyond the first and last (Eq. 9 and the 360-degree seam look there)."""
+        t, az = self.motion_t_s, self.motion_azimuth_rad
+        t_s = np.asarray(t_s, dtype=float)
+        rate = self.spin.direction * self.spin.rate_rad_s
+        inside = np.interp(t_s, t, az)
+        return np.where(t_s < t[0], az[0] + rate * (t_s - t[0]),
+                        np.where(t_s > t[-1], az[-1] + rate * (t_s - t[-1]), inside))
 
     @property
     def start_azimuth_rad(self) -> float:
         """Boresight azimuth at ``t_start``: reported by the encoder where there is one."""
         if self.motion_t_s is None:
             return self.spin.start_azimuth_rad
-        return float(np.interp(self.spin.t_start_s, self.motion_t_s, self.motion_azimuth_rad))
+        return float(self._motion_azimuth(self.spin.t_start_s))
 
     def azimuth_rad(self, t_s: np.ndarray | float) -> np.ndarray | float:
         """Boresight azimuth at ``t_s`` (not wrapped)."""
@@ -70,7 +78,11 @@ class Rotation:
         if self.motion_t_s is None:
             return s.t_start_s + np.asarray(progress_rad, dtype=float) * s.duration_s / s.sweep_rad
         prog = np.maximum.accumulate(self.progress_rad(self.motion_t_s))
-        return np.interp(progress_rad, prog, self.motion_t_s)
+        p = np.asarray(progress_rad, dtype=float)
+        t = self.motion_t_s
+        return np.where(p < prog[0], t[0] + (p - prog[0]) / s.rate_rad_s,
+                        np.where(p > prog[-1], t[-1] + (p - prog[-1]) / s.rate_rad_s,
+                                 np.interp(p, prog, t)))
 
     def progress_of_azimuth(self, azimuth_rad: float) -> float:
         """The progress at which the boresight points at ``azimuth_rad``, in [0, 2pi)."""

@@ -68,7 +68,7 @@ def cmd_locate(args: argparse.Namespace) -> int:
     est = get_method(args.method).locate(capture)
     doc = est.to_json()
     if args.json == "-":
-        json.dump(doc, sys.stdout, indent=1)
+        json.dump(doc, sys.stdout, indent=1, allow_nan=False)
         sys.stdout.write("\n")
     else:
         print(f"{capture.path}: {len(capture.reads)} reads, {len(capture.scene.spins)} spin(s), "

@@ -176,3 +176,14 @@ def test_motion_csv_read(cap_dir):
     (cap_dir / "motion.csv").write_text("t,antenna,azimuth_deg\n2.0,B,0.0\n")
     e = error_of(cap_dir)
     assert e.file.endswith("motion.csv") and e.line == 2 and e.field == "antenna"
+
+
+def test_spreadsheet_exports_load(cap_dir):
+    """A UTF-8 BOM, CRLF line ends with a blank last line, spaces around header names."""
+    text = (cap_dir / "reads.csv").read_text()
+    lines = text.splitlines()
+    lines[0] = " t, antenna ,epc,rssi_dbm,phase_rad,doppler_hz,channel_mhz"
+    (cap_dir / "reads.csv").write_bytes(("\ufeff" + "\r\n".join(lines) + "\r\n\r\n").encode("utf-8"))
+    (cap_dir / "capture.json").write_bytes("\ufeff".encode() + (cap_dir / "capture.json").read_bytes())
+    cap = read_capture(cap_dir)
+    assert len(cap.reads) == len(lines) - 1 and cap.warnings == []

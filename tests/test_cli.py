@@ -65,3 +65,15 @@ def test_methods_lists_registry(capsys):
     assert main(["methods"]) == 0
     out = capsys.readouterr().out
     assert "paper-3d-sphere" in out and "wang" in out
+
+
+def test_estimates_json_is_strict(cap, tmp_path):
+    import math as _math
+
+    from antspin.capture import read_capture
+    from antspin.methods import get_method
+
+    est = get_method("paper", max_distance_m=_math.inf).locate(read_capture(cap))
+    est.write_json(tmp_path / "e.json")  # allow_nan=False: would raise on inf/NaN
+    doc = json.loads((tmp_path / "e.json").read_text())
+    assert doc["options"]["max_distance_m"] is None

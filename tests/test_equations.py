@@ -222,3 +222,36 @@ def test_block_gap_scales_with_the_tags_own_read_rate():
     assert gap == pytest.approx(15 * np.median(np.diff(t)))
     assert main_block(t, gap).all()  # no gap of a Poisson stream splits it
     assert not main_block(np.append(t, t[-1] + 10 * gap), gap).all()
+
+
+def test_eq18_beyond_the_antennas():
+    # A at y=0, B at y=1 (the local frame); a tag at (x=0.8, y=1.5, z=-0.4): beyond B
+    tag = np.array([0.8, 1.5, -0.4])
+    d1, d2 = float(np.linalg.norm(tag)), float(np.linalg.norm(tag - [0, 1.0, 0]))
+    y, r = geo.sphere_loop(d1, d2, 1.0)
+    a1, a2 = math.atan2(0.8, 1.5), math.atan2(0.8, 1.0 - 1.5)
+    assert y == pytest.approx(1.5)
+    assert geo.eq18_x(d1, d2, r, a1, a2, y, 1.0) == pytest.approx(0.8)
+    # the paper's unsigned form is right only between the antennas
+    assert geo.eq18_x(d1, d2, r, a1, a2) != pytest.approx(0.8)
+
+
+def test_coarse_timestamps_fail_cleanly():
+    from antspin.peaks import fit_peak
+
+    spin = Spin("S", "A", 0.0, 120.0, 0.0, 2 * math.pi)
+    fit = fit_peak(np.array([50.0, 50, 50, 51, 51, 51]), np.array([-50.0, -49, -50, -49, -48, -49]), spin)
+    assert fit.flag == "fit_failed" and "distinct" in fit.reason
+
+
+def test_motion_reports_extend_past_their_ends():
+    from antspin.rotation import Rotation
+
+    spin = Spin("S", "A", 0.0, 120.0, 0.0, 2 * math.pi)  # 3 deg/s ccw
+    t = np.arange(0.0, 120.5, 0.5)
+    rot = Rotation.from_motion(spin, t, np.radians(3.0 * t))
+    nominal = Rotation.nominal(spin)
+    for ts in (-0.7, 60.0, 121.0):
+        assert rot.azimuth_rad(ts) == pytest.approx(nominal.azimuth_rad(ts))
+    for p in (-0.03, 1.0, 2 * math.pi + 0.05):
+        assert rot.time_at_progress(p) == pytest.approx(nominal.time_at_progress(p))

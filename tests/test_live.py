@@ -71,3 +71,19 @@ def test_live_on_the_simulator_locates_during_the_spin():
     assert min(when.values()) < 60
     for t in final.tags:
         assert t.position_m == pytest.approx(offline[t.epc], abs=1e-9)
+
+
+def test_live_uses_the_encoder_reports():
+    from antspin.capture import Capture
+
+    scene = S.scene_2d()
+    spin = scene.spins[0]
+    reads = S.ideal_reads(scene, true_start_offset_s=3.0)
+    t = np.arange(spin.t_start_s, spin.t_end_s + 0.5, 0.5)
+    motion = {"A": (t, spin.start_azimuth_rad + spin.rate_rad_s * (t - spin.t_start_s - 3.0))}
+    offline = get_method("paper", correct_time=False).locate(Capture(scene, reads, motion=motion))
+    live = LiveLocator(scene, "paper", motion=motion, correct_time=False)
+    for batch, now in batches(reads):
+        live.feed(batch, now_s=now)
+    for a, b in zip(live.finish().tags, offline.tags, strict=True):
+        assert a.position_m == pytest.approx(b.position_m, abs=1e-9) and a.error_m < 0.01

@@ -250,7 +250,7 @@ class MultichannelMethod(Method):
             out = []
             for ant, e in obs:
                 sb, sd = self._sd(e)
-                v = p - ant.position_m
+                v = p - ant.phase_centre_m(e.bearing_rad)
                 out.append(float(geo.wrap_pi(math.atan2(v[1], v[0]) - e.bearing_rad)) / sb)
                 out.append((float(np.linalg.norm(v)) - e.distance_m) / sd)
             return np.array(out)
@@ -262,7 +262,7 @@ class MultichannelMethod(Method):
         frame = geo.PairFrame.between(a1.position_m, a2.position_m)
         y, r = geo.sphere_loop(e1.distance_m, e2.distance_m, frame.baseline_m)
         x = geo.eq18_x(e1.distance_m, e2.distance_m, r, frame.angle_from_baseline(e1.bearing_rad, False),
-                       frame.angle_from_baseline(e2.bearing_rad, True))
+                       frame.angle_from_baseline(e2.bearing_rad, True), y, frame.baseline_m)
         dz, _ = geo.z_on_loop(x, r, self.options.branch)
         start = frame.to_world(x, y, dz if abs(dz) > 1e-3 else (-1e-3 if self.options.branch == "below"
                                                                  else 1e-3))

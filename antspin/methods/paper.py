@@ -240,7 +240,7 @@ class PaperMethod(Method):
         # idea 3, Eq. 16-18: y from the loop, x from both bearings, z back from the loop
         a1 = frame.angle_from_baseline(ea.bearing_rad, at_b=False)
         a2 = frame.angle_from_baseline(eb.bearing_rad, at_b=True)
-        x = geo.eq18_x(ea.distance_m, eb.distance_m, r_loop, a1, a2)
+        x = geo.eq18_x(ea.distance_m, eb.distance_m, r_loop, a1, a2, y_loop, frame.baseline_m)
         dz, short = geo.z_on_loop(x, r_loop, branch)
         if short:
             tag.flag("distance_short", f"Eq. 18 gives |x| = {abs(x):.3f} m beyond the loop's "

@@ -51,6 +51,7 @@ class LiveSpin:
     batch_s: float = 0.1
     stop: threading.Event = field(default_factory=threading.Event)
     source: object = None  # an iterable of time-ordered `Reads` batches; None: the simulator
+    motion: dict | None = None  # encoder reports of a replayed capture (Capture.motion)
     final: Estimates | None = None
     relocated: list[TagEstimate] = field(default_factory=list)
     locator: object = None
@@ -75,7 +76,7 @@ class LiveSpin:
     def __iter__(self) -> Iterator[LiveStep]:
         from antspin.live import LiveLocator
 
-        self.locator = LiveLocator(self.scene, self.method)
+        self.locator = LiveLocator(self.scene, self.method, motion=self.motion)
         q: queue.Queue = queue.Queue(maxsize=256)
         worker = threading.Thread(target=self._producer, args=(q,), daemon=True, name="antspin-sim")
         worker.start()
@@ -134,7 +135,7 @@ def replay_batches(capture: Capture, batch_s: float = 0.1) -> Iterator[Reads]:
 def replay(capture: Capture, method: str = "paper", speed: float = 1.0, batch_s: float = 0.1) -> LiveSpin:
     """A `LiveSpin` that streams a recorded capture instead of simulating."""
     return LiveSpin(capture.scene, None, method=method, speed=speed, batch_s=batch_s,
-                    source=replay_batches(capture, batch_s))
+                    source=replay_batches(capture, batch_s), motion=capture.motion)
 
 
 # ---------------------------------------------------------------------------- Rerun consumer
