@@ -40,6 +40,7 @@ def free_port(preferred: int = 0) -> int:
     """``preferred`` when it is free on loopback (a stable address to bookmark), else any."""
     for port in ([preferred] if preferred else []) + [0]:
         with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # a TIME_WAIT port is free
             try:
                 s.bind((LOOPBACK, port))
             except OSError:
