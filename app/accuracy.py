@@ -16,6 +16,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import chi2
 
 from antspin.capture import Capture
 from antspin.estimate import Estimates
@@ -50,6 +51,9 @@ class Errors:
     distance_m: list[float] = dataclasses.field(default_factory=list)
     failed: int = 0
     total: int = 0
+    # located tags with a covariance: squared Mahalanobis distance of the error, and its dof
+    mahalanobis2: list[float] = dataclasses.field(default_factory=list)
+    dof: list[int] = dataclasses.field(default_factory=list)
 
     def add(self, capture: Capture, est: Estimates) -> None:
         scene = capture.scene
@@ -59,6 +63,10 @@ class Errors:
             self.total += 1
             if t.located:
                 self.position_m.append(t.error_m)
+                if t.covariance_m2 is not None:
+                    e = t.position_m - t.truth_m
+                    self.mahalanobis2.append(float(e @ np.linalg.pinv(t.covariance_m2, rcond=1e-6) @ e))
+                    self.dof.append(2 if t.plane is not None else 3)
             else:
                 self.failed += 1
             for sid, s in t.spins.items():
@@ -316,7 +324,19 @@ def bench_accuracy(seeds: int = 10, sweep_seeds: int = 5, out: Path = REPORTS) -
                          + " | ".join(fmt(st[k]) for k in ("mean", "median", "p90", "max")) + " | "
                          + " | ".join(paper) + " |")
         lines.append("")
-    lines += ["Sources of the paper figures: " + "; ".join(
+    lines += ["## Are the covariances honest?", "",
+              "For methods that report a covariance: the share of errors inside the 95 % ellipse "
+              "(chi-square, 2 dof on a plane, 3 in 3-D) and the median squared Mahalanobis distance "
+              "against the chi-square median.", "",
+              "| scene | method | tags | inside 95 % | median d² | chi² median |",
+              "|---|---|---:|---:|---:|---:|"]
+    for scene_name, m, e in rows:
+        if e.mahalanobis2:
+            d2, dof = np.array(e.mahalanobis2), np.array(e.dof)
+            inside = float(np.mean(d2 <= chi2.ppf(0.95, dof)))
+            lines.append(f"| {scene_name} | `{m}` | {d2.size} | {100 * inside:.1f} % | {np.median(d2):.2f} | "
+                         f"{np.median(chi2.median(dof)):.2f} |")
+    lines += ["", "Sources of the paper figures: " + "; ".join(
         f"{s} / `{m}`: {r['source']}" for (s, m), r in PAPER.items()) + ".", ""]
     base, params = load_scene(SCENES / "paper-2d.json")
     ss = range(sweep_seeds)
