@@ -87,5 +87,15 @@ class Method(ABC):
     def locate(self, capture: Capture) -> Estimates:
         """Estimate every target tag of ``capture``."""
 
+    def place(self, tag: TagEstimate, target: Tag, capture: Capture, views: dict[str, SpinView]) -> None:
+        """From per-spin bearings and distances to a position: in 2-D on the tag's plane,
+        else in 3-D (methods that do both define ``locate_2d`` and ``locate_3d``)."""
+        if not tag.spins:
+            tag.flag("not_read", "no reads in any spin")
+        elif target.plane is not None:
+            self.locate_2d(tag, capture.scene.plane(target.plane), views)
+        else:
+            self.locate_3d(tag, views)
+
     def options_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self.options)

@@ -293,11 +293,6 @@ class MultichannelMethod(Method):
             for sid, view in views.items():
                 self._observe(tag, target, view, peaks[sid], corrections[sid], capture, phasors[sid],
                               serving)
-            if not tag.spins:
-                tag.flag("not_read", "no reads in any spin")
-            elif target.plane is not None:
-                self.locate_2d(tag, scene.plane(target.plane), views)
-            else:
-                self.locate_3d(tag, views)
+            self.place(tag, target, capture, views)
             tags.append(tag)
         return Estimates(self.name, tags, [], self.options_dict())

@@ -259,12 +259,7 @@ class PaperMethod(Method):
             serving = scene.references_for(target, references)
             for sid, view in views.items():
                 self._observe(tag, target, view, peaks[sid], scene, serving)
-            if not tag.spins:
-                tag.flag("not_read", "no reads in any spin")
-            elif target.plane is not None:
-                self.locate_2d(tag, scene.plane(target.plane), views)
-            else:
-                self.locate_3d(tag, views)
+            self.place(tag, target, capture, views)
             tags.append(tag)
         references = []
         for ref in scene.references:
