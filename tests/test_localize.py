@@ -216,3 +216,9 @@ def test_peak_options_as_a_dict(name):
     assert m.options.peaks.window_deg == 10.0 and m.options.peaks.gap_deg == 4.0
     est = get_method(name, peaks={"window_deg": 10.0}).locate(S.capture(S.scene_2d()))
     assert est.summary()["located"] > 0
+
+
+@pytest.mark.parametrize("name", ["paper", "wang", "multichannel"])
+def test_every_method_checks_its_branch(name):
+    with pytest.raises(ValueError, match="branch"):
+        get_method(name, branch="sideways")

@@ -6,7 +6,7 @@ import dataclasses
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
@@ -14,6 +14,7 @@ import numpy as np
 from .. import geometry as geo
 from ..capture import Capture
 from ..estimate import Estimates, SpinEstimate, TagEstimate
+from ..peaks import PeakParams
 from ..rotation import Rotation
 from ..scene import Antenna, Plane, Spin, Tag
 
@@ -61,6 +62,21 @@ def fix_on_plane(tag: TagEstimate, est: SpinEstimate, antenna: Antenna, plane: P
     elif fix.short:
         tag.flag("distance_short", f"spin {est.spin}: {fix.reason}")
     return fix.position_m
+
+
+@dataclass(frozen=True)
+class PeakOptions:
+    """What every method's options start with: ``peaks``, the §5.2 options (a dict is
+    accepted, as JSON or a command line gives them), and ``branch``, whether tags sit
+    'below' the antenna (the paper's deployment, §5.1) or 'above' it."""
+
+    peaks: PeakParams = field(default_factory=PeakParams)
+    branch: str = "below"
+
+    def __post_init__(self):
+        if self.branch not in ("below", "above"):
+            raise ValueError(f"branch must be 'below' or 'above', not {self.branch!r}")
+        object.__setattr__(self, "peaks", PeakParams.coerce(self.peaks))
 
 
 class Method(ABC):

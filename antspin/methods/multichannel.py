@@ -31,7 +31,7 @@ covariance, propagated from the bearing and distance variances.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -40,10 +40,9 @@ from .. import geometry as geo
 from ..capture import Capture
 from ..estimate import Estimates, SpinEstimate, TagEstimate
 from ..pathloss import distance_from_references
-from ..peaks import PeakParams
 from ..reads import Reads
 from ..scene import Antenna, Plane, Tag
-from .base import Method, SpinView, new_estimate, spin_views
+from .base import Method, PeakOptions, SpinView, new_estimate, spin_views
 from .paper import _Peak, choose_reference_pair, reference_distance, spin_peaks, theoretical_peak_time
 
 SPEED_OF_LIGHT_M_S = 299_792_458.0
@@ -97,17 +96,12 @@ def vertex_time_variance(fit) -> float:
 
 
 @dataclass(frozen=True)
-class MultichannelOptions:
-    """``peaks``: §5.2 options. ``branch``: below/above the antenna. ``min_channels``:
+class MultichannelOptions(PeakOptions):
+    """``peaks``, ``branch``: as `PeakOptions`. ``min_channels``:
     common carriers needed for a phase range. ``max_distance_m``: as for `paper`."""
 
-    peaks: PeakParams = field(default_factory=PeakParams)
-    branch: str = "below"
     min_channels: int = 5
     max_distance_m: float = 20.0
-
-    def __post_init__(self):
-        object.__setattr__(self, "peaks", PeakParams.coerce(self.peaks))
 
 
 class MultichannelMethod(Method):

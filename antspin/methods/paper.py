@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -23,7 +23,7 @@ from ..pathloss import distance_from_references, path_loss_exponent
 from ..peaks import PeakParams, fit_peak
 from ..rotation import Rotation, wrap_pi
 from ..scene import Antenna, Plane, Scene, Tag
-from .base import Method, SpinView, fix_on_plane, new_estimate, spin_views
+from .base import Method, PeakOptions, SpinView, fix_on_plane, new_estimate, spin_views
 
 
 def rotation_angle(t_tag_s: float, t_start_s: float, t_end_s: float,
@@ -80,28 +80,23 @@ def choose_reference_pair(candidates: list[tuple[Tag, float]]) -> tuple[int, int
 
 
 @dataclass(frozen=True)
-class PaperOptions:
-    """``peaks``: §5.2 options. ``correct_time``: apply Eq. 9. ``branch``: the tag is
-    'below' the antenna (the paper's deployment, §5.1) or 'above'. ``variant_3d``: §5.6
+class PaperOptions(PeakOptions):
+    """``peaks``, ``branch``: as `PeakOptions`. ``correct_time``: apply Eq. 9. ``variant_3d``: §5.6
     idea 'aoa' (1), 'sphere' (2) or 'eq18' (3). ``references``: EPCs the references are
     chosen from (default: all that serve the tag), e.g. to force one pair.
     ``max_distance_m``: Eq. 14 is exponential in alpha, so references with nearly equal
     peaks can give any distance; one beyond this is rejected (20 m: a passive tag at 4 W
     EIRP and -18 dBm sensitivity powers up to ~16 m in free space)."""
 
-    peaks: PeakParams = field(default_factory=PeakParams)
     correct_time: bool = True
-    branch: str = "below"
     variant_3d: str = "eq18"
     references: tuple[str, ...] | None = None
     max_distance_m: float = 20.0
 
     def __post_init__(self):
-        if self.branch not in ("below", "above"):
-            raise ValueError(f"branch must be 'below' or 'above', not {self.branch!r}")
+        super().__post_init__()
         if self.variant_3d not in ("aoa", "sphere", "eq18"):
             raise ValueError(f"variant_3d must be 'aoa', 'sphere' or 'eq18', not {self.variant_3d!r}")
-        object.__setattr__(self, "peaks", PeakParams.coerce(self.peaks))
 
 
 @dataclass

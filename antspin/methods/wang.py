@@ -13,16 +13,16 @@ The method uses no reference tags, so it applies no Eq. 9 time correction.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from .. import geometry as geo
 from ..capture import Capture
 from ..estimate import Estimates, SpinEstimate, TagEstimate
-from ..peaks import PeakParams, block_gap_s, main_block, unwrap_full_turn
+from ..peaks import block_gap_s, main_block, unwrap_full_turn
 from ..reads import Reads
-from .base import Method, SpinView, fix_on_plane, new_estimate, spin_views
+from .base import Method, PeakOptions, SpinView, fix_on_plane, new_estimate, spin_views
 
 SPEED_OF_LIGHT_M_S = 299_792_458.0
 
@@ -79,21 +79,16 @@ def choose_frequency_pair(channels_mhz: np.ndarray, max_range_m: float
 
 
 @dataclass(frozen=True)
-class WangOptions:
-    """``zone_half_width_deg``: the ±15 deg search around theta_e (§II). ``facing_deg``:
-    reads within this of theta_max count as 'facing the tag' for the phase. ``max_range_m``:
-    the unambiguous range the frequency pair must cover (6 m, the stable read range of a
-    passive tag, Shen §6.5). ``gap_deg``/``min_reads``: how the zone's reads are kept
-    together (as `PeakParams`)."""
+class WangOptions(PeakOptions):
+    """``peaks``, ``branch``: as `PeakOptions` (``peaks`` decides how the zone's reads are
+    kept together). ``zone_half_width_deg``: the ±15 deg search around theta_e (§II).
+    ``facing_deg``: reads within this of theta_max count as 'facing the tag' for the phase.
+    ``max_range_m``: the unambiguous range the frequency pair must cover (6 m, the stable
+    read range of a passive tag, Shen §6.5)."""
 
     zone_half_width_deg: float = 15.0
     facing_deg: float = 10.0
     max_range_m: float = 6.0
-    peaks: PeakParams = field(default_factory=PeakParams)
-    branch: str = "below"
-
-    def __post_init__(self):
-        object.__setattr__(self, "peaks", PeakParams.coerce(self.peaks))
 
 
 class WangMethod(Method):
