@@ -60,3 +60,105 @@ def test_studio_renders_the_scene_in_chromium(studio):
         pg.get_by_text(epc).first.wait_for(timeout=20_000)
         assert pg.locator(".uplot").count() >= 1
         assert not errors, errors
+
+
+@pytest.fixture()
+def demo(tmp_path):
+    """The studio as `antspin studio` starts it: the project's samples and scenes, a work folder."""
+    from app.viewer import sinks
+    from app.viewer.studio import Studio
+
+    st = Studio(port=sinks.free_port(), work=tmp_path / "work")
+    yield st
+    st.stop()
+
+
+def _field(pg, label: str):
+    """The text input in a GUI label's row (with a hint, Viser's input loses the label's id)."""
+    import re
+
+    label = pg.locator("label", has_text=re.compile(f"^{re.escape(label)}$")).first
+    return label.locator("xpath=ancestor::div[.//input][1]//input").first
+
+
+def _choose(pg, label: str, option: str) -> None:
+    pg.get_by_label(label, exact=True).click()
+    pg.get_by_role("option", name=option, exact=True).click()
+
+
+def _summary_says(studio, text: str, timeout_s: float = 60.0) -> str:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if text in studio.g_summary.content and not studio.spinning:
+            return studio.g_summary.content
+        time.sleep(0.2)
+    raise AssertionError(f"the summary never said {text!r}: {studio.g_summary.content!r}")
+
+
+def test_a_demo_by_clicks_open_spin_switch_method_export(demo):
+    """The demo flow as a visitor clicks it: no click undoes another, none shows an error."""
+    with browser.page(1400, 860) as pg:
+        errors = []
+        pg.on("pageerror", lambda e: errors.append(str(e)))
+        pg.goto(demo.url(), wait_until="domcontentloaded")
+        pg.add_style_tag(content=browser.HIDE_NOTICES)
+        pg.get_by_text("ANTspin studio").first.wait_for(timeout=30_000)
+        # 1. a sample from the Open list loads at once; Open path afterwards opens the same
+        _choose(pg, "Open", "captures/paper-2d-sample")
+        _summary_says(demo, "located")
+        assert demo.source == "capture" and demo.source_path.name == "paper-2d-sample"
+        pg.get_by_role("button", name="Open path").click()
+        time.sleep(1.0)
+        summary = _summary_says(demo, "located")
+        assert "⚠" not in summary and demo.source_path.name == "paper-2d-sample"
+        # 2. a capture's capture.json typed in Path opens the recorded reads, not a simulation
+        demo.load_scene(demo.folders.find("scenes/paper-2d.json"), locate=False)
+        _field(pg, "Path").fill("captures/paper-3d-sample/capture.json")
+        pg.get_by_role("button", name="Open path").click()
+        summary = _summary_says(demo, "paper-3d-sample")
+        assert "capture" in summary and "simulated" not in summary and demo.recorded is not None
+        assert demo.g_open_list.value == "captures/paper-3d-sample"
+        # 3. a path outside the data folders: one message, saying what to do
+        _field(pg, "Path").fill("/etc/passwd")
+        pg.get_by_role("button", name="Open path").click()
+        assert "Pick from the Open list" in _summary_says(demo, "cannot open")
+        # 4. spin: the recorded capture is replayed as it turned
+        _choose(pg, "Open", "captures/paper-2d-sample")
+        _summary_says(demo, "located")
+        demo.g_speed.value = 60
+        pg.get_by_role("button", name="Spin ▶").click()
+        deadline = time.monotonic() + 20
+        while not demo.spinning and time.monotonic() < deadline:
+            time.sleep(0.05)
+        summary = _summary_says(demo, "located", timeout_s=120)
+        assert "⚠" not in summary and len(demo.estimates.tags) == len(demo.scene.targets)
+        assert "/reads" not in demo.nodes  # no read flashes left behind
+        # 5. a tag clicked shows its trace; switching method relocates it
+        epc = demo.estimates.tags[0].epc
+        demo.on_pick("/tags/located", demo.picks["/tags/located"].index(epc))
+        pg.get_by_text(epc).first.wait_for(timeout=20_000)
+        _choose(pg, "Method", "multichannel")
+        summary = _summary_says(demo, "method **multichannel**")
+        assert demo.selected == epc and "⚠" not in summary
+        # 6. export: saved to the work folder; a second save asks before it overwrites
+        pg.get_by_text("Export", exact=True).click()
+        pg.get_by_role("button", name="Save JSON").click()
+        saved = demo.folders.work.path / "estimates.json"
+        _summary_says(demo, "saved work/estimates.json")
+        before = saved.read_bytes()
+        _choose(pg, "Method", "paper")
+        _summary_says(demo, "method **paper**")
+        pg.get_by_role("button", name="Save JSON").click()
+        pg.get_by_role("button", name="Cancel").click()
+        _summary_says(demo, "not saved")
+        assert saved.read_bytes() == before
+        pg.get_by_role("button", name="Save JSON").click()
+        pg.get_by_role("button", name="Overwrite").click()
+        _summary_says(demo, "saved work/estimates.json")
+        assert saved.read_bytes() != before and b'"method": "paper"' in saved.read_bytes()
+        # 7. Download hands the file to the browser in one click
+        with pg.expect_download(timeout=30_000) as dl:
+            pg.get_by_role("button", name="Download CSV").click()
+        assert dl.value.suggested_filename == "paper-2d-sample-paper.csv"
+        assert open(dl.value.path(), encoding="utf-8").readline().startswith("epc,x_m")
+        assert not errors, errors

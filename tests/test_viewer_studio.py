@@ -37,7 +37,7 @@ def capture_dir(tmp_path_factory) -> Path:
 
 @pytest.fixture()
 def studio(capture_dir):
-    st = Studio(port=sinks.free_port(), captures_dir=capture_dir.parent)
+    st = Studio(port=sinks.free_port(), data=[capture_dir.parent], work=capture_dir.parent.parent / "work")
     yield st
     st.stop()
 
@@ -119,11 +119,12 @@ def test_method_choice_and_export(studio, capture_dir, tmp_path):
     studio.method = "wang"
     est = studio.relocate()
     assert est.method == "wang"
-    out = studio.export(tmp_path / "est.json")
+    out = studio.export("est-wang.json", overwrite=True)  # a name alone goes to the work folder
+    assert out.parent == studio.folders.work.path
     doc = json.loads(out.read_text())
     assert doc["format"] == "antspin-estimates" and doc["method"] == "wang"
     assert len(doc["tags"]) == len(studio.scene.targets)
-    csv = studio.export(tmp_path / "est.csv", "csv").read_text().splitlines()
+    csv = studio.export("work/est-wang.csv", "csv", overwrite=True).read_text().splitlines()
     assert csv[0].startswith("epc,x_m") and len(csv) == 1 + len(studio.scene.targets)
 
 

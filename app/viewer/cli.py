@@ -4,6 +4,7 @@
                  [--save FILE.rrd | --serve [--web-port N] [--grpc-port N] | --connect [ADDR]]
                  [--seed N] [--speed X]
     antspin studio [--port N] [--host 127.0.0.1] [--capture DIR | --scene FILE] [--method NAME]
+                   [--data DIR ...] [--work DIR] [--token [SECRET]]
 
 ``app/cli.py`` calls `register(subparsers)`. Rerun and Viser are imported inside the
 commands, so the engine's command line works without them installed.
@@ -69,6 +70,14 @@ def register(subparsers) -> None:
     src.add_argument("--capture", type=Path, help="open this capture folder")
     src.add_argument("--scene", type=Path, help="open this scene file (default: assets/scenes/paper-2d.json)")
     studio.add_argument("--method", default="paper", choices=_methods())
+    studio.add_argument("--data", type=Path, action="append", metavar="DIR",
+                        help="a folder the studio may open and save in (repeatable; default: the "
+                             "project's captures/ and assets/scenes/)")
+    studio.add_argument("--work", type=Path, metavar="DIR",
+                        help="where saves and recordings go (default ./antspin-work)")
+    studio.add_argument("--token", nargs="?", const=True, default=None, metavar="SECRET",
+                        help="require a token in the URL (always on beyond 127.0.0.1; without "
+                             "SECRET one is made for this launch)")
     studio.set_defaults(func=cmd_studio)
 
 
@@ -182,7 +191,8 @@ def cmd_studio(args: argparse.Namespace) -> int:
     from .studio import serve
 
     return serve(args.host, args.port, capture=str(args.capture) if args.capture else None,
-                 scene=str(args.scene) if args.scene else None, method=args.method)
+                 scene=str(args.scene) if args.scene else None, method=args.method, data=args.data,
+                 work=args.work, token=args.token)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -32,13 +32,14 @@ from antspin.methods import METHODS, get_method
 from antspin.scene import Scene
 
 from . import model
+from .folders import AccessError, DataFolders, default_data
+from .guard import Guard, guarding_viser, is_loopback
 from .meshes import Mesh, icosphere, part, quat_xyzw, shelf_mesh, stand_mesh, tag_rotation, trs
 
-ROOT = Path(__file__).resolve().parents[2]
-CAPTURES = ROOT / "captures"
-SCENES = ROOT / "assets" / "scenes"
-LOOPBACK = {"127.0.0.1", "localhost", "::1"}
 NONE = "(none)"
+SIMULATED = "simulated"  # the Reader box's default: the offline simulator, paced by Speed
+TAG_HINT = ("Click a tag in the scene to see its RSSI trace, the §5.2 window, the denoised curve, "
+            "the fitted parabola and its peak.")
 
 
 def _wxyz_yaw(az: float) -> tuple[float, float, float, float]:
@@ -55,48 +56,27 @@ def _hex(rgb) -> str:
     return f"#{r:02x}{g:02x}{b:02x}"
 
 
-def _shown(p: Path) -> str:
-    """A path as the dropdowns show it: relative to the repository when inside it."""
-    try:
-        return str(p.resolve().relative_to(ROOT))
-    except ValueError:
-        return str(p)
-
-
-def _resolved(value: str | Path) -> Path:
-    """Back from a dropdown's value to a path (relative ones are the repository's)."""
-    p = Path(value)
-    return p if p.is_absolute() or p.exists() else ROOT / p
-
-
-SIMULATED = "simulated"  # the Reader box's default: the offline simulator, paced by Speed
-
-
-def list_captures(folder: Path = CAPTURES) -> list[str]:
-    if not folder.is_dir():
-        return []
-    return sorted(_shown(p) for p in folder.iterdir() if (p / "capture.json").exists())
-
-
-def list_scenes(folder: Path = SCENES) -> list[str]:
-    return sorted(_shown(p) for p in folder.glob("*.json")) if folder.is_dir() else []
-
-
 class Studio:
     """The studio's state and its Viser server."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = 8080, *, method: str = "paper",
-                 captures_dir: Path = CAPTURES, scenes_dir: Path = SCENES, verbose: bool = False):
+                 data: list[Path] | None = None, work: Path | None = None, token: bool | str | None = None,
+                 verbose: bool = False):
         import viser
 
-        if host not in LOOPBACK:
-            warnings.warn(f"studio listening on {host}: reachable from other machines", stacklevel=2)
-        self.server = viser.ViserServer(host=host, port=port, label="ANTspin studio", verbose=verbose)
+        if not is_loopback(host):
+            warnings.warn(f"studio listening on {host}: reachable from other machines (token required)",
+                          stacklevel=2)
+        self.folders = DataFolders.default(data, work)
+        self.guard = Guard.for_bind(host, token)
+        with guarding_viser(self.guard):
+            self.server = viser.ViserServer(host=host, port=port, label="ANTspin studio", verbose=verbose)
         self.host, self.port = host, self.server.get_port()
-        self.captures_dir, self.scenes_dir = Path(captures_dir), Path(scenes_dir)
+        self.guard.port = self.port
         self.lock = threading.RLock()
         self.method = method
         self.capture: Capture | None = None
+        self.recorded: Capture | None = None  # a capture opened from disk, for Spin to replay
         self.scene: Scene | None = None
         self.params = None
         self.source: str | None = None  # "capture" | "scene"
@@ -132,14 +112,11 @@ class Studio:
         self.g_title = gui.add_markdown("**ANTspin studio** · one spinning antenna, every tag located")
         self.g_summary = gui.add_markdown("Open a capture or a scene.")
         with gui.add_folder("Data"):
-            caps = [NONE, *list_captures(self.captures_dir)]
-            self.g_capture = gui.add_dropdown("Capture", caps, initial_value=NONE)
-            self.g_path = gui.add_text("Path", "", hint="a capture folder or a scene .json")
-            self.g_open = gui.add_button("Open")
-            scenes = list_scenes(self.scenes_dir)
-            self.g_scene = gui.add_dropdown("Scene", scenes or [NONE],
-                                            initial_value=next((s for s in scenes if "paper-2d" in s),
-                                                               scenes[0] if scenes else NONE))
+            self.g_open_list = gui.add_dropdown("Open", self._open_choices(), initial_value=NONE)
+            where = ", ".join(f.label for f in self.folders.folders)
+            self.g_path = gui.add_text("Path", "", hint=f"a capture folder, its capture.json or a scene "
+                                                         f".json, in {where}")
+            self.g_open = gui.add_button("Open path")
             self.g_seed = gui.add_number("Seed", 1, min=0, step=1)
             self.g_speed = gui.add_slider("Speed (x real time)", min=1, max=60, step=1, initial_value=12)
             self.g_reader = gui.add_text("Reader", SIMULATED,
@@ -148,8 +125,8 @@ class Studio:
             self.g_rotator = gui.add_text("Rotator", "timed:3",
                                           hint="timed:DEG_PER_S[?relay=/dev/ttyUSB2], grbl:/dev/ttyACM0, "
                                                "pelco:/dev/ttyUSB1")
-            self.g_record = gui.add_text("Record to", str(Path.cwd() / "live-capture"),
-                                         hint="the capture folder a device spin writes")
+            self.g_record = gui.add_text("Record to", f"{self.folders.work.label}/live-capture",
+                                         hint="the capture folder a device spin writes (in a data folder)")
             self.g_spin = gui.add_button("Spin ▶", color="green")
             self.g_stop = gui.add_button("Stop ■", color="red", visible=False)
             self.g_progress = gui.add_progress_bar(0.0, visible=False, animated=True)
@@ -169,19 +146,19 @@ class Studio:
             self.g_plot = gui.add_uplot((np.zeros(2), np.zeros(2)), (uplot.Series(label="t (s)"),
                                                                      uplot.Series(label="RSSI")),
                                         title="RSSI trace", aspect=1.25, visible=False)
-            self.g_tag = gui.add_markdown("Click a tag in the scene to see its RSSI trace, the §5.2 "
-                                          "window, the denoised curve, the fitted parabola and its peak.")
+            self.g_tag = gui.add_markdown(TAG_HINT)
         self.tag_panel.dock_left()
         self.tag_panel.set_width(440)
         with gui.add_folder("Export", expand_by_default=False):
-            self.g_export_path = gui.add_text("Save to", str(Path.cwd() / "estimates.json"))
+            self.g_export_path = gui.add_text("Save to", f"{self.folders.work.label}/estimates.json",
+                                              hint="a file in a data folder; .csv for Save CSV")
             self.g_save_json = gui.add_button("Save JSON")
             self.g_save_csv = gui.add_button("Save CSV")
             self.g_dl_json = gui.add_button("Download JSON")
             self.g_dl_csv = gui.add_button("Download CSV")
 
-        self.g_open.on_click(lambda e: self._guard(self._open_from_gui))
-        self.g_capture.on_update(lambda e: self._guard(self._capture_chosen))
+        self.g_open.on_click(lambda e: self._guard(lambda: self.open(self.g_path.value)))
+        self.g_open_list.on_update(lambda e: self._guard(lambda: self._open_chosen(e.client)))
         self.g_spin.on_click(lambda e: self._guard(self._spin_from_gui))
         self.g_stop.on_click(lambda e: self.stop_spin(wait=False))
         self.g_method.on_update(lambda e: self._guard(self._method_chosen))
@@ -190,10 +167,8 @@ class Studio:
             box.on_update(lambda e, k=key: self.set_layer(k, e.target.value))
         self.g_edit.on_update(lambda e: self._guard(lambda: self.show_gizmos(e.target.value)))
         self.g_rerun.on_click(lambda e: self._guard(self.rerun))
-        self.g_save_json.on_click(lambda e: self._guard(
-            lambda: self.export(self.g_export_path.value, "json")))
-        self.g_save_csv.on_click(lambda e: self._guard(
-            lambda: self.export(Path(self.g_export_path.value).with_suffix(".csv"), "csv")))
+        self.g_save_json.on_click(lambda e: self._guard(lambda: self._save_from_gui(e.client, "json")))
+        self.g_save_csv.on_click(lambda e: self._guard(lambda: self._save_from_gui(e.client, "csv")))
         self.g_dl_json.on_click(lambda e: self._guard(lambda: self._download(e.client, "json")))
         self.g_dl_csv.on_click(lambda e: self._guard(lambda: self._download(e.client, "csv")))
 
@@ -204,28 +179,75 @@ class Studio:
         except Exception as e:  # noqa: BLE001 - shown to the user
             self.g_summary.content = f"⚠ **{type(e).__name__}**: {e}"
 
-    def _open_from_gui(self) -> None:
-        path = Path(self.g_path.value.strip())
-        if not str(path):
-            raise ValueError("type a capture folder or a scene .json in Path")
-        if path.suffix == ".json" and not (path / "capture.json").exists():
-            self.load_scene(path, seed=int(self.g_seed.value))
-        else:
-            self.load_capture(path)
+    def _open_choices(self) -> list[str]:
+        return [NONE, *(self.folders.shown(p) for p in self.folders.captures()),
+                *(self.folders.shown(p) for p in self.folders.scenes())]
 
-    def _capture_chosen(self) -> None:
-        if self.g_capture.value != NONE:
-            self.load_capture(_resolved(self.g_capture.value))
+    def _sync_open_list(self) -> None:
+        """The Open list names what is loaded (and knows of captures recorded since)."""
+        choices = self._open_choices()
+        shown = self.folders.shown(self.source_path) if self.source_path is not None else NONE
+        self.g_open_list.options = choices if shown in choices else [*choices, shown]
+        self.g_open_list.value = shown
+        self.g_path.value = "" if shown == NONE else shown
+
+    def _open_chosen(self, client) -> None:
+        if client is None or self.g_open_list.value == NONE:
+            return  # set by the studio itself, not a choice of the user's
+        self.open(self.g_open_list.value)
+
+    def open(self, text: str | Path) -> Estimates | None:
+        """Open what the user named: a capture folder or its capture.json (the recorded reads,
+        located), or a scene file (simulated with the Seed box's seed)."""
+        text = str(text).strip()
+        if not text:
+            raise AccessError("nothing to open: pick a capture or a scene in Open, or type one in Path")
+        path = self.folders.find(text)
+        if path.is_dir() and (path / "capture.json").exists():
+            return self.load_capture(path)
+        if path.name == "capture.json":
+            return self.load_capture(path.parent)
+        if path.is_file() and path.suffix == ".json":
+            return self.load_scene(path, seed=int(self.g_seed.value))
+        raise AccessError(f"{text!r} is neither a capture folder (capture.json + reads.csv) nor a scene "
+                          f".json: pick one in Open")
 
     def _spin_from_gui(self) -> None:
-        if self.g_scene.value == NONE:
-            raise ValueError("no scene to spin (assets/scenes is empty)")
-        self.load_scene(_resolved(self.g_scene.value), seed=int(self.g_seed.value), locate=False)
+        if self.scene is None:
+            raise ValueError("open a scene (or a capture to replay) first, then press Spin ▶")
+        self.seed = int(self.g_seed.value)
         reader = self.g_reader.value.strip() or SIMULATED
         if reader == SIMULATED:
             self.spin(live=True, speed=float(self.g_speed.value))
         else:
-            self.spin_devices(reader, self.g_rotator.value.strip(), Path(self.g_record.value.strip()))
+            out = self.folders.target(self.g_record.value, "record to")
+            self.spin_devices(reader, self.g_rotator.value.strip(), out)
+
+    def _save_from_gui(self, client, fmt: str) -> None:
+        """Save to the Save-to file; an existing file is overwritten only once the user says so."""
+        path = self.folders.target(self.g_export_path.value)
+        path = path.with_suffix("." + fmt)
+        if not path.exists():
+            self.export(path, fmt)
+            return
+        shown = self.folders.shown(path)
+        if client is None:
+            raise FileExistsError(f"{shown} exists: choose another name")
+        with client.gui.add_modal(f"Overwrite {path.name}?") as modal:
+            client.gui.add_markdown(f"`{shown}` already exists. Replace it with these estimates?")
+            yes = client.gui.add_button("Overwrite", color="red")
+            no = client.gui.add_button("Cancel")
+
+        def overwrite(_e) -> None:
+            modal.close()
+            self._guard(lambda: self.export(path, fmt, overwrite=True))
+
+        def cancel(_e) -> None:
+            modal.close()
+            self.g_summary.content = self._summary_text() + f"\n\nnot saved: {shown} kept as it was"
+
+        yes.on_click(overwrite)
+        no.on_click(cancel)
 
     def _method_chosen(self) -> None:
         self.method = self.g_method.value
@@ -233,24 +255,37 @@ class Studio:
             self.relocate()
 
     def _download(self, client, fmt: str) -> None:
+        """Hand the estimates to the browser as a file (nothing is written on this machine)."""
+        if self.estimates is None:
+            raise ValueError("nothing located yet: open a capture or spin a scene first")
+        name = f"{self._stem()}-{self.estimates.method}.{fmt}"
+        client.send_file_download(name, self.estimates_bytes(fmt), save_immediately=True)
+        self.g_summary.content = self._summary_text() + f"\n\ndownloaded {name}"
+
+    def _stem(self) -> str:
+        p = self.source_path
+        return "estimates" if p is None else (p.stem if p.suffix == ".json" else p.name)
+
+    def estimates_bytes(self, fmt: str) -> bytes:
+        """The estimates as the file `export` writes, in memory."""
         import tempfile
 
-        if self.estimates is None:
-            raise ValueError("nothing located yet")
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / f"estimates.{fmt}"
-            self.export(path, fmt)
-            client.send_file_download(path.name, path.read_bytes())
+            self._write(path, fmt)
+            return path.read_bytes()
 
     # ------------------------------------------------------------------ data
 
     def load_capture(self, path: str | Path) -> Estimates:
         """Open a recorded (or simulated) capture folder and locate it."""
         cap = read_capture(path)
+        self._reset()
         with self.lock:
-            self.capture, self.scene, self.params = cap, cap.scene, None
-            self.source, self.source_path = "capture", Path(path)
+            self.capture, self.recorded, self.scene, self.params = cap, cap, cap.scene, None
+            self.source, self.source_path = "capture", Path(path).resolve()
             self.draw_scene()
+            self._sync_open_list()
         return self.relocate()
 
     def load_scene(self, path: str | Path, seed: int = 1, locate: bool = True) -> Estimates | None:
@@ -258,24 +293,45 @@ class Studio:
         from antspin.sim import load_scene
 
         scene, params = load_scene(path)
+        self._reset()
         with self.lock:
             self.scene, self.params, self.seed = scene, params, int(seed)
-            self.source, self.source_path = "scene", Path(path)
-            self.capture, self.estimates = None, None
+            self.source, self.source_path = "scene", Path(path).resolve()
+            self.capture, self.recorded, self.estimates = None, None, None
             self.draw_scene()
             self.draw_estimates()
             self._summary()
+            self._sync_open_list()
         if locate:
             return self.spin(live=False)
         return None
 
+    def _reset(self) -> None:
+        """Forget everything of what was loaded before: a running spin, the selection and its
+        panel, the live overlays, the gizmos; `draw_scene` then reframes the camera."""
+        if self.spinning:
+            self.stop_spin(wait=True)
+        with self.lock:
+            self.selected, self.stopped, self.estimates = None, False, None
+            for prefix in ("/reads", "/selection", "/rays", "/errors", "/tags"):
+                self._remove(prefix)
+            self.g_plot.visible = False
+            self.g_tag.content = TAG_HINT
+            if self.g_edit.value:
+                self.g_edit.value = False
+
     def spin(self, live: bool = True, speed: float = 12.0, wait: bool = False) -> Estimates | None:
-        """Simulate the scene's spins. ``live``: in a thread, the antenna turning and tags
-        appearing as the beam passes them (``wait`` blocks until done); else at once."""
+        """Simulate the scene's spins (a recorded capture: replay its reads). ``live``: in a
+        thread, the antenna turning and tags appearing as the beam passes them (``wait``
+        blocks until done); else at once."""
         from antspin.sim import simulate
 
         if self.scene is None:
             raise ValueError("open a scene first")
+        if not live and self.recorded is not None:
+            with self.lock:
+                self.capture = dataclasses.replace(self.recorded, scene=self.scene)
+            return self.relocate()
         if not live:
             cap = simulate(self.scene, self.params, seed=self.seed)
             with self.lock:
@@ -346,6 +402,7 @@ class Studio:
                                 source=batches())
                 self._run_live(0.0, live=live, label=f"live spin ({reader}, {rotator}) → {out}")
                 recorder.join(timeout=10)
+                self._recorded_to(out)
                 ended = (self.device_result.ended if self.device_result else {}) or {}
                 if ended.get("how", "completed") != "completed":
                     self.g_summary.content = (f"⚠ the spin {ended['how']}: {ended.get('message', '')}\n\n"
@@ -369,6 +426,16 @@ class Studio:
             return self.estimates
         return None
 
+    def _recorded_to(self, out: Path) -> None:
+        """After a device spin: what is loaded is the capture it wrote."""
+        try:
+            cap = read_capture(out)
+        except Exception:  # noqa: BLE001 - the spin's own message says what went wrong
+            return
+        with self.lock:
+            self.recorded, self.source, self.source_path = cap, "capture", Path(out).resolve()
+            self._sync_open_list()
+
     def _say(self, message: str) -> None:
         self.g_summary.content = message
 
@@ -388,7 +455,7 @@ class Studio:
         or ``live`` (a `LiveSpin` fed by a device session, ``label`` saying which)."""
         import time
 
-        from .live import LiveSpin
+        from .live import LiveSpin, replay_batches
 
         scene = live.scene if live is not None else self.scene
         label = label or f"live spin (simulated, seed {self.seed})"
@@ -398,7 +465,11 @@ class Studio:
                 self.capture = None
                 self.estimates = Estimates(self.method, [])
                 self.draw_estimates()
-            if live is None:
+            if live is None and self.recorded is not None:
+                live = LiveSpin(scene, None, method=self.method, speed=speed, stop=self._spin_stop,
+                                source=replay_batches(self.recorded), motion=self.recorded.motion)
+                label = f"replaying the recorded reads at {speed:g}x"
+            elif live is None:
                 live = LiveSpin(scene, self.params, seed=self.seed, method=self.method, speed=speed,
                                 stop=self._spin_stop)
             t0 = min(s.t_start_s for s in scene.spins)
@@ -456,8 +527,7 @@ class Studio:
             self.spinning = False
             self._device_session = None
             self.g_spin.visible, self.g_stop.visible, self.g_progress.visible = True, False, False
-            if not self._spin_stop.is_set():  # finished: no tag is being read any more
-                self._remove("/reads")
+            self._remove("/reads")  # stopped or finished, no tag is being read any more
 
     def relocate(self) -> Estimates:
         """Run the chosen method on the current capture and redraw the estimates."""
@@ -482,21 +552,29 @@ class Studio:
             self.capture = dataclasses.replace(self.capture, scene=self.scene)
             return self.relocate()
 
-    def export(self, path: str | Path, fmt: str | None = None) -> Path:
-        """Write the estimates as JSON (`Estimates.write_json`) or CSV (`write_csv`)."""
+    def export(self, path: str | Path, fmt: str | None = None, overwrite: bool = False) -> Path:
+        """Write the estimates as JSON (`Estimates.write_json`) or CSV (`write_csv`) to a file
+        in a data folder; an existing file only with ``overwrite``."""
         if self.estimates is None:
-            raise ValueError("nothing located yet")
-        path = Path(path)
+            raise ValueError("nothing located yet: open a capture or spin a scene first")
+        path = self.folders.target(path)
+        if path.is_dir():
+            raise AccessError(f"{self.folders.shown(path)} is a folder: add a file name to Save to")
         fmt = fmt or path.suffix.lstrip(".") or "json"
-        path.parent.mkdir(parents=True, exist_ok=True)
+        if path.exists() and not overwrite:
+            raise FileExistsError(f"{self.folders.shown(path)} exists: choose another name, or confirm "
+                                  "the overwrite")
+        self._write(path, fmt)
+        self.g_summary.content = self._summary_text() + f"\n\nsaved {self.folders.shown(path)}"
+        return path
+
+    def _write(self, path: Path, fmt: str) -> None:
         if fmt == "csv":
             self.estimates.write_csv(path)
         elif fmt == "json":
             self.estimates.write_json(path)
         else:
             raise ValueError(f"export format must be json or csv, not {fmt!r}")
-        self.g_summary.content = self._summary_text() + f"\n\nsaved {path}"
-        return path
 
     def _summary_text(self, live: bool = False) -> str:
         name = self.source_path.name if self.source_path else "?"
@@ -843,7 +921,12 @@ class Studio:
     # ------------------------------------------------------------------ lifecycle
 
     def url(self) -> str:
-        return f"http://{'127.0.0.1' if self.host in ('127.0.0.1', 'localhost') else self.host}:{self.port}/"
+        """The address to open, with the token when one is needed."""
+        if self.host in ("127.0.0.1", "localhost", "0.0.0.0", "::"):
+            name = "127.0.0.1"
+        else:
+            name = f"[{self.host}]" if ":" in self.host else self.host
+        return f"http://{name}:{self.port}/{self.guard.url_query()}"
 
     def stop(self) -> None:
         self._spin_stop.set()
@@ -859,19 +942,25 @@ class Studio:
 
 
 def serve(host: str = "127.0.0.1", port: int = 8080, capture: str | None = None, scene: str | None = None,
-          method: str = "paper") -> int:
-    """Run the studio until Ctrl-C."""
+          method: str = "paper", data: list[Path] | None = None, work: Path | None = None,
+          token: bool | str | None = None) -> int:
+    """Run the studio until Ctrl-C. A capture or scene named on the command line adds its
+    folder to the data folders (the user chose it)."""
     import time
 
-    studio = Studio(host, port, method=method)
+    data = list(data or default_data())
+    data += [Path(given).resolve().parent for given in (capture, scene) if given]
+    studio = Studio(host, port, method=method, data=data, work=work, token=token)
     print(f"ANTspin studio: {studio.url()}  (Ctrl-C to stop)", flush=True)
+    print(f"  opens and saves only in: {studio.folders.describe()}", flush=True)
     try:
         if capture:
             studio.load_capture(capture)
         else:
-            default = scene or next((s for s in list_scenes() if "paper-2d" in s), None)
+            default = Path(scene) if scene else next(
+                (p for p in studio.folders.scenes() if p.stem == "paper-2d"), None)
             if default:
-                studio.load_scene(_resolved(default))
+                studio.load_scene(default)
         while True:
             time.sleep(1.0)
     except KeyboardInterrupt:
