@@ -50,7 +50,8 @@ def _get(port: int, host: str, path: str = "/", **headers) -> tuple[int, str, ht
 def _ws(port: int, path: str = "/", **kw):
     """A WebSocket handshake as Viser's page makes it; returns True when accepted."""
     try:
-        ws = ws_client.connect(f"ws://127.0.0.1:{port}{path}", subprotocols=[SUBPROTOCOL], open_timeout=10, **kw)
+        ws = ws_client.connect(f"ws://127.0.0.1:{port}{path}", subprotocols=[SUBPROTOCOL], open_timeout=10,
+                               **kw)
     except InvalidStatus as e:
         assert e.response.status_code == 403
         return False
@@ -65,7 +66,8 @@ def _handshake(port: int, host: str, origin: str | None, path: str = "/") -> int
 
     key = base64.b64encode(os.urandom(16)).decode()
     lines = [f"GET {path} HTTP/1.1", f"Host: {host}", "Upgrade: websocket", "Connection: Upgrade",
-             f"Sec-WebSocket-Key: {key}", "Sec-WebSocket-Version: 13", f"Sec-WebSocket-Protocol: {SUBPROTOCOL}"]
+             f"Sec-WebSocket-Key: {key}", "Sec-WebSocket-Version: 13",
+             f"Sec-WebSocket-Protocol: {SUBPROTOCOL}"]
     if origin:
         lines.append(f"Origin: {origin}")
     with socket.create_connection(("127.0.0.1", port), timeout=10) as s:
@@ -107,13 +109,15 @@ def test_a_token_is_needed_when_asked_for(locked):
     status, _, resp = _get(locked.port, host, f"/?token={token}")
     assert status == 200
     cookie = resp.getheader("Set-Cookie")
-    assert cookie.startswith(f"antspin-token={token};") and "HttpOnly" in cookie and "SameSite=Strict" in cookie
+    assert cookie.startswith(f"antspin-token={token};")
+    assert "HttpOnly" in cookie and "SameSite=Strict" in cookie
     origin = f"http://{host}"
     assert not _ws(locked.port, origin=origin)
     assert _ws(locked.port, origin=origin, additional_headers={"Cookie": f"antspin-token={token}"})
     assert _ws(locked.port, f"/?token={token}", origin=origin)
     # the token does not make a foreign page welcome
-    assert not _ws(locked.port, origin="http://evil.example", additional_headers={"Cookie": f"antspin-token={token}"})
+    assert not _ws(locked.port, origin="http://evil.example",
+                   additional_headers={"Cookie": f"antspin-token={token}"})
 
 
 def test_beyond_loopback_a_token_is_always_made():
