@@ -256,3 +256,24 @@ def test_iso_times_as_readers_write_them():
     assert parse_iso_time("2023-06-28T07:24:00") == t  # no zone: UTC, as the spec says
     with pytest.raises(ValueError):
         parse_iso_time("yesterday")
+
+
+def test_a_web_page_cannot_drive_the_emulator():
+    # A page in the user's browser (any Origin) or a DNS-rebinding name (a foreign Host) is
+    # refused before the credentials are even looked at; the driver, a program, gets in.
+    import base64
+    import http.client
+
+    with serving() as emu:
+        auth = "Basic " + base64.b64encode(b"root:impinj").decode()
+        for headers in ({"Origin": "http://evil.example"}, {"Host": f"evil.example:{emu.port}"},
+                        {"Origin": "null"}):
+            conn = http.client.HTTPConnection("127.0.0.1", emu.port, timeout=5)
+            conn.request("POST", "/api/v1/profiles/inventory/presets/default/start",
+                         headers={"Authorization": auth, **headers})
+            r = conn.getresponse()
+            assert r.status == 403 and b"refused" in r.read(), headers
+        assert emu.running is None
+        reader = reader_for(emu)
+        reader.open()
+        reader.close()

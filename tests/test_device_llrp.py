@@ -371,3 +371,24 @@ def test_from_address():
     assert (tuned.antennas, tuned.tx_power_dbm, tuned.session, tuned.search_mode) == ((1, 3), 27.5, 1, 2)
     with pytest.raises(ValueError, match="unknown option"):
         LlrpReader.from_address("llrp://10.0.0.9?power=3")
+
+
+def test_a_web_page_posting_to_the_reader_port_is_dropped(emulator):
+    # A browser can send HTTP to any port; its request line read as an LLRP header claims an
+    # impossible length, so the emulator closes that connection and serves a real client next.
+    import socket
+
+    emu = emulator(make_world(), turn_on_start=True)
+    with socket.create_connection(("127.0.0.1", emu.port), timeout=5) as s:
+        s.sendall(b"POST /start HTTP/1.1\r\nHost: 127.0.0.1\r\nOrigin: http://evil.example\r\n"
+                  b"Content-Type: text/plain\r\nContent-Length: 4\r\n\r\nspin")
+        s.settimeout(5)
+        got = b""
+        while chunk := s.recv(4096):
+            got += chunk
+    assert got, "the emulator said nothing before closing"
+    assert not emu.rospecs
+    config = LLRPReaderConfig({"impinj_tag_content_selector": {
+        "EnableRFPhaseAngle": True, "EnablePeakRSSI": True, "EnableRFDopplerFrequency": True}})
+    client, tags = sllurp_inventory(emu, config, n=5)
+    assert len(tags) >= 5

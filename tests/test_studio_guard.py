@@ -207,3 +207,26 @@ def test_the_studio_refuses_what_is_outside_and_does_not_overwrite(tmp_path):
         with pytest.raises(AccessError):
             st.export(str(tmp_path / "elsewhere.json"))
         assert not (tmp_path / "elsewhere.json").exists()
+
+
+def test_the_rerun_server_shares_its_recording_with_loopback_pages_only():
+    # `antspin view --serve` runs Rerun's own server (bound to 127.0.0.1). Its gRPC-web
+    # proxy answers a CORS preflight for the viewer's page and not for a foreign page, so
+    # a page elsewhere cannot read the recording. (A DNS-rebinding page is not stopped by
+    # Rerun: see the README's "What is protected".)
+    with sinks.serve_web(sinks.free_port(), sinks.free_port()) as srv:
+        port = int(srv.url.rsplit(":", 1)[1].split("/")[0])
+        assert sinks.listening(port) == ["127.0.0.1"]
+
+        def allowed(origin: str) -> str | None:
+            conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+            conn.request("OPTIONS", "/rerun.sdk_comms.v1alpha1.MessageProxyService/ReadMessages",
+                         headers={"Origin": origin, "Access-Control-Request-Method": "POST",
+                                  "Access-Control-Request-Headers": "content-type,x-grpc-web"})
+            r = conn.getresponse()
+            r.read()
+            return r.getheader("access-control-allow-origin")
+
+        assert allowed("http://127.0.0.1:9090") == "http://127.0.0.1:9090"
+        assert allowed("http://evil.example") is None
+        assert allowed("http://evil.example:9090") is None

@@ -58,6 +58,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import numpy as np
 
+from ..guard import Guard, is_loopback
 from .base import Emulator
 from .world import EmulatedWorld
 
@@ -215,6 +216,10 @@ class _Handler(BaseHTTPRequestHandler):
 
     def _dispatch(self, method: str) -> None:
         emu = self.emulator
+        refused = emu.guard.check(self.path, self.headers)
+        if refused is not None:  # a web page in the user's browser, or a rebinding name
+            self._reply(403, {"message": refused})
+            return
         try:
             body = self._body() if method in ("PUT", "POST") else None
         except (ValueError, UnicodeDecodeError):
@@ -332,6 +337,8 @@ class IotEmulator(Emulator):
         handler = type("IotHandler", (_Handler,), {"emulator": self})
         self._server = _Server((self.host, self.port), handler, self)
         self.port = self._server.server_address[1]
+        self.guard = Guard(bind_host=self.host, port=self.port,
+                           extra_hosts=() if is_loopback(self.host) else (self.host,))
         self._closing.clear()
         self._ending.clear()
         self._unplugged.clear()
