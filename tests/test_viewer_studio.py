@@ -201,3 +201,48 @@ def test_a_device_spin_runs_through_the_session_and_is_recorded(studio, tmp_path
     cap = read_capture(tmp_path / "live")
     assert len(cap.reads) == studio.device_result.reads > 0
     assert studio.estimates.summary()["located"] >= 30
+
+
+def test_loading_b_after_a_spin_of_a_leaves_nothing_of_a(studio, capture_dir):
+    """Load A, select a tag, spin, stop mid-spin, load B: the scene graph, the selection,
+    the tag panel, the overlays, the Open list and the camera are B's alone."""
+    studio.load_capture(capture_dir)
+    a_epcs = {t.epc for t in studio.scene.tags}
+    studio.select(studio.estimates.tags[0].epc)
+    assert "/selection/estimate" in studio.nodes
+    a_eye = tuple(studio.server.initial_camera.position)
+    studio.load_scene(SCENES / "paper-2d.json", seed=1, locate=False)
+    studio.spin(live=True, speed=20.0)
+    deadline = time.monotonic() + 60
+    while "/reads" not in studio.nodes and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert "/reads" in studio.nodes, "no read flashes were drawn while spinning"
+    studio.stop_spin(wait=True)
+    assert not studio.spinning and "/reads" not in studio.nodes  # Stop clears the read flashes
+    studio.show_gizmos(True)
+    studio.g_edit.value = True
+
+    b_path = ROOT / "captures" / "paper-3d-sample"
+    studio.load_capture(b_path)
+    b = studio.scene
+    b_epcs = {t.epc for t in b.tags}
+    assert a_epcs - b_epcs, "A and B must differ for this test to mean anything"
+    names = set(studio.server.scene._handle_from_node_name)
+    assert not [n for n in names if n.startswith(("/reads", "/selection", "/gizmos"))]
+    antennas = {n.split("/")[2] for n in names if n.startswith("/antennas/")}
+    assert antennas == {a.id for a in b.antennas}
+    shelves = {n.split("/")[2] for n in names if n.startswith("/shelves/")}
+    assert shelves == {s.id for s in b.shelves}
+    picked = {e for epcs in studio.picks.values() for e in epcs}
+    assert picked <= b_epcs and not (picked & (a_epcs - b_epcs))
+    assert studio.selected is None and not studio.g_plot.visible
+    assert "Click a tag" in studio.g_tag.content
+    assert not studio.gizmos and studio.g_edit.value is False
+    assert studio.g_open_list.value == "captures/paper-3d-sample" or studio.g_open_list.value.endswith(
+        "paper-3d-sample")
+    eye, target = tuple(studio.server.initial_camera.position), tuple(studio.server.initial_camera.look_at)
+    assert eye != a_eye
+    from app.viewer import model
+
+    want_eye, want_target = model.camera_pose(b, zoom=1.15)
+    assert eye == pytest.approx(tuple(want_eye)) and target == pytest.approx(tuple(want_target))

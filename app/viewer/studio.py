@@ -621,9 +621,7 @@ class Studio:
         scene, s = self.scene, self.server.scene
         for prefix in ("/shelves", "/antennas", "/tags", "/labels", "/selection", "/rays", "/errors"):
             self._remove(prefix)
-        for gz in self.gizmos.values():
-            gz.remove()
-        self.gizmos.clear()
+        self.show_gizmos(False)
         for shelf in scene.shelves:
             name = f"/shelves/{shelf.id}"
             self.nodes[name] = s.add_frame(name, show_axes=False, visible=self.layers["shelves"])
@@ -857,6 +855,8 @@ class Studio:
     def _highlight(self, est: TagEstimate) -> None:
         self._remove("/selection")
         s = self.server.scene
+        # An explicit parent: removing it takes its children (an implicit one would stay behind).
+        self.nodes["/selection"] = s.add_frame("/selection", show_axes=False)
         for key, p in (("estimate", est.position_m), ("truth", est.truth_m)):
             if p is None:
                 continue
@@ -872,12 +872,12 @@ class Studio:
     # ------------------------------------------------------------------ editing
 
     def show_gizmos(self, on: bool) -> None:
-        for gz in self.gizmos.values():
-            gz.remove()
         self.gizmos.clear()
+        self._remove("/gizmos")
         if not on or self.scene is None:
             return
         s = self.server.scene
+        self.nodes["/gizmos"] = s.add_frame("/gizmos", show_axes=False)
         for ant in self.scene.antennas:
             gz = s.add_transform_controls(f"/gizmos/antenna/{ant.id}", scale=0.35, disable_rotations=True,
                                           position=tuple(ant.position_m), depth_test=False)
