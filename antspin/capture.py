@@ -27,7 +27,7 @@ import pandas as pd
 from . import __version__
 from .reads import Read, Reads
 from .rotation import Rotation
-from .scene import Antenna, Plane, Scene, Shelf, Spin, Tag
+from .scene import Antenna, Plane, Room, Scene, Shelf, Spin, Tag
 
 FORMAT = "antspin-capture"
 VERSION = 1
@@ -203,6 +203,10 @@ class _JsonFields:
             if not isinstance(value, list):
                 self.fail(p, f"expected a list, got {type(value).__name__}")
             return value
+        if kind == "obj":
+            if not isinstance(value, dict):
+                self.fail(p, f"expected an object, got {_show(value)}")
+            return value
         raise AssertionError(kind)
 
 
@@ -299,8 +303,9 @@ _SPIN_KEYS = {"id", "antenna", "t_start", "t_end", "start_azimuth_deg", "sweep_d
 _TAG_KEYS = {"epc", "role", "position", "plane"}
 _PLANE_KEYS = {"id", "point", "normal"}
 _SHELF_KEYS = {"id", "center", "size", "yaw_deg", "layers_z"}
+_ROOM_KEYS = {"min", "max"}
 _TOP_KEYS = {"format", "version", "created", "source", "antennas", "spins", "tags", "planes",
-             "shelves"}
+             "shelves", "room"}
 
 
 def _extra(obj: dict, known: set[str]) -> dict:
@@ -426,9 +431,18 @@ def scene_from_json(doc: Any, file: str | Path = "capture.json", text: str | Non
             yaw_rad=math.radians(f.get(sh, p, "yaw_deg", "num", 0.0)),
             layers_z_m=layers_z, extra=_extra(sh, _SHELF_KEYS)))
 
+    room = None
+    if doc.get("room") is not None:  # an ANTspin addition: the room as a box, floor at min z
+        r = f.get(doc, (), "room", "obj")
+        lo, hi = f.get(r, ("room",), "min", "vec3"), f.get(r, ("room",), "max", "vec3")
+        if not np.all(hi > lo):
+            f.fail(("room", "max"), f"every coordinate of max ({_show(_vec(hi))}) must exceed min's "
+                   f"({_show(_vec(lo))})")
+        room = Room(min_m=lo, max_m=hi, extra=_extra(r, _ROOM_KEYS))
+
     source = doc.get("source") if isinstance(doc.get("source"), dict) else {}
     return Scene(antennas=antennas, spins=spins, tags=tags, planes=planes, shelves=shelves,
-                 source=source, created=doc.get("created"), extra=_extra(doc, _TOP_KEYS))
+                 source=source, created=doc.get("created"), extra=_extra(doc, _TOP_KEYS), room=room)
 
 
 def _vec(v: np.ndarray | None) -> list[float] | None:
@@ -464,6 +478,8 @@ def scene_to_json(scene: Scene) -> dict:
                      "yaw_deg": round(math.degrees(s.yaw_rad), 6), "layers_z": list(s.layers_z_m),
                      **s.extra} for s in scene.shelves],
     }
+    if scene.room is not None:
+        doc["room"] = {"min": _vec(scene.room.min_m), "max": _vec(scene.room.max_m), **scene.room.extra}
     doc.update(scene.extra)
     return doc
 

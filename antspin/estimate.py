@@ -46,7 +46,18 @@ FLAGS = {
     "no_phase": "the capture has no phase for this tag",
     "no_channel": "reads carry no carrier frequency, so phases cannot be paired",
     "single_channel": "fewer than two carrier frequencies near the bearing",
+    # Raised on located tags by the plausibility check every method ends with
+    # (`antspin.plausibility`); the position is kept where it was estimated.
+    "below_floor": "the position is below the floor, where no tag can be",
+    "outside_volume": "the position is outside the room, or far outside the shelves, references "
+                      "and antennas the capture describes",
+    "height_clamped": "the height was forced, not measured: a too-short distance left the tag at "
+                      "the antenna's height or the nearest point, or a fit stopped at its height bound",
 }
+
+#: The flags that say a located tag's position is impossible or not measured: the tag is
+#: drawn where it was estimated but marked, and counted in the summary as implausible.
+IMPLAUSIBLE = ("below_floor", "outside_volume", "height_clamped")
 
 
 @dataclass
@@ -87,6 +98,16 @@ class TagEstimate:
         return self.position_m is not None
 
     @property
+    def implausible_flags(self) -> list[str]:
+        """This tag's flags of `IMPLAUSIBLE`, in the order they were raised."""
+        return [f for f in self.flags if f in IMPLAUSIBLE]
+
+    @property
+    def implausible(self) -> bool:
+        """Located where no tag can be, or with a height that was not measured."""
+        return self.located and any(f in IMPLAUSIBLE for f in self.flags)
+
+    @property
     def error_m(self) -> float | None:
         if self.position_m is None or self.truth_m is None:
             return None
@@ -124,9 +145,22 @@ class Estimates:
     def tag(self, epc: str) -> TagEstimate:
         return next(t for t in self.tags if t.epc == epc)
 
+    @property
+    def implausible_tags(self) -> list[TagEstimate]:
+        """Located targets whose position is implausible (`TagEstimate.implausible`)."""
+        return [t for t in self.tags if t.implausible]
+
+    def implausible_counts(self) -> dict[str, int]:
+        """How many located targets carry each flag of `IMPLAUSIBLE` (only those raised, in
+        `IMPLAUSIBLE` order); a tag with two such flags counts under both."""
+        counts = {f: sum(f in t.flags for t in self.implausible_tags) for f in IMPLAUSIBLE}
+        return {f: n for f, n in counts.items() if n}
+
     def summary(self) -> dict[str, Any]:
         located = [t for t in self.tags if t.located]
-        out: dict[str, Any] = {"located": len(located), "failed": len(self.tags) - len(located)}
+        out: dict[str, Any] = {"located": len(located), "failed": len(self.tags) - len(located),
+                               "implausible": len(self.implausible_tags),
+                               "implausible_flags": self.implausible_counts()}
         errors = np.array([t.error_m for t in located if t.error_m is not None])
         if errors.size:
             out.update(mean_error_m=_num(errors.mean()), median_error_m=_num(np.median(errors)),

@@ -106,6 +106,17 @@ class Shelf:
     extra: dict[str, Any] = field(default_factory=dict, compare=False)
 
 
+@dataclass(frozen=True)
+class Room:
+    """The room the tags are in, as an axis-aligned box (``capture.json`` key ``room``, an
+    ANTspin addition): its floor is ``min_m[2]``. Where a capture declares one, a located
+    tag outside it is implausible (`antspin.plausibility`)."""
+
+    min_m: np.ndarray
+    max_m: np.ndarray
+    extra: dict[str, Any] = field(default_factory=dict, compare=False)
+
+
 @dataclass
 class Scene:
     """Geometry and spin plan: ``capture.json`` without the reads."""
@@ -118,6 +129,7 @@ class Scene:
     source: dict[str, Any] = field(default_factory=dict)
     created: str | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    room: Room | None = None
 
     def antenna(self, antenna_id: str) -> Antenna:
         return next(a for a in self.antennas if a.id == antenna_id)

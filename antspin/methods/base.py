@@ -15,6 +15,7 @@ from .. import geometry as geo
 from ..capture import Capture
 from ..estimate import Estimates, SpinEstimate, TagEstimate
 from ..peaks import PeakParams
+from ..plausibility import check_plausibility
 from ..rotation import Rotation
 from ..scene import Antenna, Plane, Spin, Tag
 
@@ -94,7 +95,9 @@ class Method(ABC):
     """A localization method: options in, `Estimates` out.
 
     Subclasses set ``name`` (the registry key), ``summary`` (one line) and ``reference``
-    (the paper), declare their options as a dataclass ``Options``, and implement `locate`.
+    (the paper), declare their options as a dataclass ``Options``, and implement
+    `estimate`; callers call `locate`, which adds the plausibility flags to what
+    `estimate` found (`antspin.plausibility`), so no method can skip them.
     """
 
     name: ClassVar[str]
@@ -110,9 +113,15 @@ class Method(ABC):
                              f"it takes {sorted(fields)}")
         self.options = self.Options(**options)
 
-    @abstractmethod
     def locate(self, capture: Capture) -> Estimates:
-        """Estimate every target tag of ``capture``."""
+        """Estimate every target tag of ``capture``, then flag the located ones whose position
+        no tag can have (below the floor, outside the scene, a clamped height); positions are
+        kept as estimated."""
+        return check_plausibility(self.estimate(capture), capture.scene)
+
+    @abstractmethod
+    def estimate(self, capture: Capture) -> Estimates:
+        """The method itself: every target tag of ``capture``, before the plausibility check."""
 
     def place(self, tag: TagEstimate, target: Tag, capture: Capture, views: dict[str, SpinView]) -> None:
         """From per-spin bearings and distances to a position: in 2-D on the tag's plane,

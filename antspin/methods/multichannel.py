@@ -405,6 +405,11 @@ class MultichannelMethod(Method):
 
         sol = least_squares(residuals, np.clip(start, lo + 1e-9, hi - 1e-9), bounds=(lo, hi), method="trf")
         tag.position_m = sol.x
+        if sol.active_mask[2] != 0:  # the fit wanted the other side of the antennas' height
+            below = self.options.branch == "below"
+            tag.flag("height_clamped", f"z held at the {self.options.branch} branch's bound, the "
+                     f"{'lowest' if below else 'highest'} antenna's height {100 * height:.1f} cm: the "
+                     f"bearings and distances put the tag {'above' if below else 'below'} it")
         # measurements that disagree beyond their sds widen the covariance (Birge ratio)
         dof = sol.fun.size - 3
         birge = max(1.0, 2 * float(sol.cost) / dof) if dof > 0 else 1.0
@@ -415,7 +420,7 @@ class MultichannelMethod(Method):
 
     # -------------------------------------------------------------------- all tags
 
-    def locate(self, capture: Capture) -> Estimates:
+    def estimate(self, capture: Capture) -> Estimates:
         scene = capture.scene
         views = {v.spin.id: v for v in spin_views(capture)}
         peaks = {sid: spin_peaks(v, capture, self.options.peaks) for sid, v in views.items()}

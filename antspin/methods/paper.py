@@ -373,8 +373,12 @@ class PaperMethod(Method):
                 return
             zs = [geo.height_from_distance(xy, p, e.distance_m, branch) for p, e in
                   ((pa, ea), (pb, eb))]
-            if any(short for _, short in zs):
-                tag.flag("distance_short", "a distance is shorter than the horizontal reach")
+            short = [f"spin {e.spin}: distance {e.distance_m:.3f} m is shorter than the horizontal "
+                     f"reach {float(np.linalg.norm(xy - p[:2])):.3f} m to the bearings' crossing, so its "
+                     f"height is the antenna's, {p[2]:.3f} m"
+                     for (_, s), p, e in zip(zs, (pa, pb), (ea, eb), strict=True) if s]
+            if short:
+                tag.flag("distance_short", "; ".join(short) + "; z is the mean of both spins' heights")
             tag.position_m = np.array([xy[0], xy[1], np.mean([z for z, _ in zs])])
             return
         frame = geo.PairFrame.between(pa, pb)
@@ -387,8 +391,10 @@ class PaperMethod(Method):
             if not good:
                 tag.flag("bearing_misses_plane", fixes[0].reason)
                 return
-            if any(f.short for f in fixes):
-                tag.flag("distance_short", "a distance is shorter than the reach to the loop")
+            short = [e.spin for f, e in zip(fixes, (ea, eb), strict=True) if f.short]
+            if short:
+                tag.flag("distance_short", f"spin(s) {', '.join(short)}: the distance is shorter than "
+                         "the reach to the loop; that fix is at the antenna's height")
             tag.position_m = np.mean(good, axis=0)
             return
         # idea 3, Eq. 16-18: y from the loop, x from both bearings, z back from the loop
@@ -403,7 +409,7 @@ class PaperMethod(Method):
 
     # -------------------------------------------------------------------- all tags
 
-    def locate(self, capture: Capture) -> Estimates:
+    def estimate(self, capture: Capture) -> Estimates:
         scene = capture.scene
         views = {v.spin.id: v for v in spin_views(capture)}
         peaks = {sid: self._peaks(v, capture) for sid, v in views.items()}

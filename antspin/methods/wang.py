@@ -156,7 +156,7 @@ class WangMethod(Method):
         est.details.update(f0_mhz=f0, f1_mhz=f1, phase0_rad=ph0, phase1_rad=ph1)
         return dual_frequency_range(ph0, ph1, f0 * 1e6, f1 * 1e6)
 
-    def locate(self, capture: Capture) -> Estimates:
+    def estimate(self, capture: Capture) -> Estimates:
         o, reads, scene = self.options, capture.reads, capture.scene
         views = list(spin_views(capture))
         tags = []

@@ -4,7 +4,8 @@
   (radius proportional to the linear gain; q from the beamwidth, default 70 deg).
 - `antenna_track`: each antenna's boresight azimuth over the capture clock.
 - `quality` / `QUALITY`: the colour class of a located tag (by error where ground truth
-  is known, by flags where not).
+  is known, by flags where not); `IMPLAUSIBLE` / `implausible_label`: the outline colour
+  and words of a tag located where no tag can be.
 - `reveal_time_s`: when the beam has passed a tag (its estimate appears then).
 - `bearing_rays`: each tag's bearing from each spin, as line segments.
 - `traces`: each tag's RSSI trace in each spin with the §5.2 fit, ready to plot.
@@ -21,6 +22,8 @@ import numpy as np
 from antspin.capture import Capture
 from antspin.estimate import Estimates, SpinEstimate, TagEstimate
 from antspin.peaks import PeakParams, main_block, unwrap_full_turn
+from antspin.plausibility import LABELS as IMPLAUSIBLE_LABELS
+from antspin.plausibility import implausible_text
 from antspin.scene import Antenna, Scene
 
 DEFAULT_BEAMWIDTH_DEG = 70.0
@@ -35,7 +38,16 @@ QUALITY = {
     "ok": ((26, 188, 156), "located, no ground truth, no flags"),
     "flagged": ((230, 126, 34), "located with flags, no ground truth"),
     "failed": ((160, 60, 60), "not located"),
+    # Not a class `quality` returns: an implausible tag keeps its quality colour and is
+    # outlined in this one.
+    "implausible": ((255, 0, 255), "implausible: below the floor, outside the scene or a clamped "
+                                   "height (drawn where estimated)"),
 }
+#: The outline colour of a located tag whose position is implausible
+#: (`antspin.estimate.TagEstimate.implausible`; the flags are `antspin.estimate.IMPLAUSIBLE`).
+IMPLAUSIBLE = QUALITY["implausible"][0]
+#: Half the edge of the outline box drawn around an implausible tag (a tag's point is 3.2 cm).
+IMPLAUSIBLE_HALF_M = 0.06
 REFERENCE = (120, 130, 255)
 TRUTH = (235, 235, 235)
 BEAM = (64, 170, 255)
@@ -169,6 +181,12 @@ def quality(tag: TagEstimate) -> str:
 
 def quality_color(tag: TagEstimate) -> tuple[int, int, int]:
     return QUALITY[quality(tag)][0]
+
+
+def implausible_label(tag: TagEstimate) -> str:
+    """What is wrong with a located tag's position, in words ('below floor, height clamped'),
+    '' when nothing is: the label of its `IMPLAUSIBLE` outline."""
+    return ", ".join(IMPLAUSIBLE_LABELS[f] for f in tag.implausible_flags) if tag.implausible else ""
 
 
 def short_epc(epc: str) -> str:
@@ -533,8 +551,11 @@ def tag_report(tag: TagEstimate, method: str = "", pending: bool = False) -> str
 
 
 def summary_line(estimates: Estimates) -> str:
+    """'38 located, 2 not located, 3 implausible (below floor) · error mean ...'."""
     s = estimates.summary()
     out = f"{s['located']} located, {s['failed']} not located"
+    if implausible := implausible_text(estimates):
+        out += f", {implausible}"
     if "mean_error_m" in s:
         out += (f" · error mean {100 * s['mean_error_m']:.1f} cm, median {100 * s['median_error_m']:.1f} cm, "
                 f"p90 {100 * s['p90_error_m']:.1f} cm")
