@@ -246,3 +246,23 @@ def test_loading_b_after_a_spin_of_a_leaves_nothing_of_a(studio, capture_dir):
 
     want_eye, want_target = model.camera_pose(b, zoom=1.15)
     assert eye == pytest.approx(tuple(want_eye)) and target == pytest.approx(tuple(want_target))
+
+
+def test_implausible_tags_are_boxed_where_estimated_and_counted(studio):
+    studio.load_capture(ROOT / "captures" / "paper-3d-sample")
+    studio.method = "paper-3d-aoa"
+    est = studio.relocate()
+    bad = est.implausible_tags
+    below = [t for t in bad if "below_floor" in t.flags]
+    assert bad and below, "the sample no longer has implausible tags with paper-3d-aoa"
+    outline = studio.server.scene.get_handle_by_name("/tags/implausible/outline")
+    assert len(outline.points) == 12 * len(bad) + len(below)  # a box each, a line up to the floor
+    centres = np.asarray(outline.points).reshape(len(outline.points), 2, 3)[: 12 * len(bad)].reshape(
+        len(bad), 24, 3).mean(axis=1)
+    np.testing.assert_allclose(centres, [t.position_m for t in bad], atol=1e-4)  # not moved
+    located = np.asarray(studio.server.scene.get_handle_by_name("/tags/located").batched_positions)
+    assert min(located[:, 2]) < 0  # drawn below the floor, where they were estimated
+    assert f"{len(bad)} implausible" in studio.g_summary.content
+    studio.method = "paper"
+    studio.relocate()
+    assert ("/tags/implausible" in studio.nodes) == bool(studio.estimates.implausible_tags)

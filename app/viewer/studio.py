@@ -100,7 +100,8 @@ class Studio:
         self.server.scene.configure_environment_map("warehouse", environment_intensity=0.45)
         self.server.scene.add_grid("/floor", width=10, height=10, cell_size=0.25, section_size=1.0,
                                    cell_color=(62, 66, 78), section_color=(92, 98, 112),
-                                   plane_color=(30, 32, 40), plane_opacity=0.9, shadow_opacity=0.35)
+                                   # translucent: a tag located below the floor is seen through it
+                                   plane_color=(30, 32, 40), plane_opacity=0.55, shadow_opacity=0.35)
 
     # ------------------------------------------------------------------ GUI
 
@@ -161,7 +162,7 @@ class Studio:
         self.g_open_list.on_update(lambda e: self._guard(lambda: self._open_chosen(e.client)))
         self.g_spin.on_click(lambda e: self._guard(self._spin_from_gui))
         self.g_stop.on_click(lambda e: self.stop_spin(wait=False))
-        self.g_method.on_update(lambda e: self._guard(self._method_chosen))
+        self.g_method.on_update(lambda e: self._guard(lambda: self._method_chosen(e.client)))
         self.g_relocate.on_click(lambda e: self._guard(self.relocate))
         for key, box in self.g_layers.items():
             box.on_update(lambda e, k=key: self.set_layer(k, e.target.value))
@@ -249,7 +250,9 @@ class Studio:
         yes.on_click(overwrite)
         no.on_click(cancel)
 
-    def _method_chosen(self) -> None:
+    def _method_chosen(self, client) -> None:
+        if client is None:
+            return  # the studio showing its method, not a choice of the user's
         self.method = self.g_method.value
         if self.capture is not None and not self.spinning:
             self.relocate()
@@ -535,6 +538,7 @@ class Studio:
             if self.capture is None:
                 raise ValueError("nothing to locate: open a capture or spin a scene")
             self.estimates = get_method(self.method).locate(self.capture)
+            self.g_method.value = self.method
             self.draw_estimates()
             self._summary()
             if self.selected:
@@ -703,7 +707,8 @@ class Studio:
 
     def draw_estimates(self) -> None:
         """Located tags (clickable, coloured by quality), failed tags, error lines, bearing rays."""
-        for prefix in ("/tags/located", "/tags/failed", "/errors", "/rays"):
+        for prefix in ("/tags/located", "/tags/failed", "/tags/implausible", "/labels/implausible", "/errors",
+                       "/rays"):
             self._remove(prefix)
         est, s = self.estimates, self.server.scene
         if est is None or self.capture is None:
@@ -722,12 +727,37 @@ class Studio:
             self.nodes["/errors"] = s.add_line_segments(
                 "/errors", pts, np.tile(np.array(model.ERROR_LINE, np.uint8), (len(err), 2, 1)),
                 thickness=2.5, thickness_units="screen", visible=self.layers["errors"])
+        self._draw_implausible([t for t in located if t.implausible])
         rays = model.bearing_rays(self.capture, est, include_references=False)
         if rays.strips:
             pts = np.array(rays.strips, dtype=np.float32)
             self.nodes["/rays"] = s.add_line_segments(
                 "/rays", pts, np.tile(np.array(model.RAY, np.uint8), (len(pts), 2, 1)),
                 thickness=1.5, thickness_units="screen", visible=self.layers["rays"])
+
+    def _draw_implausible(self, tags: list[TagEstimate]) -> None:
+        """A located tag where no tag can be stays where it was estimated, boxed in
+        `model.IMPLAUSIBLE` and labelled with what is wrong; one below the floor also gets a
+        line up to the floor (the floor is translucent, so it is seen through it)."""
+        if not tags:
+            return
+        s, h = self.server.scene, model.IMPLAUSIBLE_HALF_M
+        corners = np.array([[x, y, z] for x in (-h, h) for y in (-h, h) for z in (-h, h)])
+        edges = [(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1]
+        segs = [[t.position_m + corners[a], t.position_m + corners[b]] for t in tags for a, b in edges]
+        segs += [[t.position_m, [t.position_m[0], t.position_m[1], 0.0]] for t in tags
+                 if "below_floor" in t.flags]
+        pts = np.array(segs, dtype=np.float32)
+        self.nodes["/tags/implausible"] = s.add_frame("/tags/implausible", show_axes=False)
+        s.add_line_segments("/tags/implausible/outline", pts,
+                            np.tile(np.array(model.IMPLAUSIBLE, np.uint8), (len(pts), 2, 1)),
+                            thickness=2.5, thickness_units="screen")
+        names = model.tag_names(self.capture.scene)
+        for t in tags:
+            name = f"/labels/implausible/{t.epc}"
+            self.nodes[name] = s.add_label(name, f"{names.get(t.epc, t.epc)}: {model.implausible_label(t)}",
+                                           position=tuple(t.position_m + [0, 0, h + 0.02]),
+                                           anchor="bottom-center", visible=self.layers["labels"])
 
     def _flash_reads(self, rssi_by_epc: dict[str, float]) -> None:
         """Light up the tags read since the last frame, where they are, by their RSSI (a tag
@@ -944,16 +974,21 @@ class Studio:
 def serve(host: str = "127.0.0.1", port: int = 8080, capture: str | None = None, scene: str | None = None,
           method: str = "paper", data: list[Path] | None = None, work: Path | None = None,
           token: bool | str | None = None) -> int:
-    """Run the studio until Ctrl-C. A capture or scene named on the command line adds its
-    folder to the data folders (the user chose it)."""
+    """Run the studio until Ctrl-C (or SIGTERM, handled alike). A capture or scene named on the
+    command line adds its folder to the data folders (the user chose it)."""
     import time
+
+    from .sinks import interrupt_on_sigterm
+
+    restore_signals = interrupt_on_sigterm()  # SIGTERM: KeyboardInterrupt, so studio.stop() runs
 
     data = list(data or default_data())
     data += [Path(given).resolve().parent for given in (capture, scene) if given]
-    studio = Studio(host, port, method=method, data=data, work=work, token=token)
-    print(f"ANTspin studio: {studio.url()}  (Ctrl-C to stop)", flush=True)
-    print(f"  opens and saves only in: {studio.folders.describe()}", flush=True)
+    studio = None
     try:
+        studio = Studio(host, port, method=method, data=data, work=work, token=token)
+        print(f"ANTspin studio: {studio.url()}  (Ctrl-C to stop)", flush=True)
+        print(f"  opens and saves only in: {studio.folders.describe()}", flush=True)
         if capture:
             studio.load_capture(capture)
         else:
@@ -966,5 +1001,7 @@ def serve(host: str = "127.0.0.1", port: int = 8080, capture: str | None = None,
     except KeyboardInterrupt:
         pass
     finally:
-        studio.stop()
+        if studio is not None:
+            studio.stop()
+        restore_signals()
     return 0
