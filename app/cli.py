@@ -27,26 +27,36 @@ from antspin import __version__
 from antspin.capture import CaptureError, read_capture
 from antspin.estimate import Estimates
 from antspin.methods import METHODS, get_method
+from antspin.plausibility import implausible_text
 
 
 def _cm(x: float | None) -> str:
     return "" if x is None or not math.isfinite(x) else f"{100 * x:.1f}"
 
 
+def _deg(rad: float | None) -> str:
+    return "" if rad is None or not math.isfinite(rad) else f"{math.degrees(rad) % 360:.1f}"
+
+
 def format_table(est: Estimates) -> str:
-    """A readable table: one row per target tag, positions and errors in centimetres."""
-    header = ["EPC", "plane", "x cm", "y cm", "z cm", "bearing deg", "dist cm", "err cm", "flags"]
+    """A readable table: one row per target tag, positions and errors in centimetres; a
+    bearing and a distance column per spin (``A1 bearing deg``, ``A1 dist cm``, then the
+    next spin's), so every cell holds one value and the columns line up however many spins
+    there are. Each column is as wide as its widest cell."""
+    spins = list(dict.fromkeys(sid for t in est.tags for sid in t.spins))
+    header = ["EPC", "plane", "x cm", "y cm", "z cm", *(f"{sid} bearing deg" for sid in spins),
+              *(f"{sid} dist cm" for sid in spins), "err cm", "flags"]
     rows = []
     for t in est.tags:
         pos = t.position_m if t.position_m is not None else [None] * 3
-        bearings = " ".join(f"{s.spin}:{math.degrees(s.bearing_rad) % 360:.1f}"
-                            for s in t.spins.values() if s.bearing_rad is not None)
-        dists = " ".join(_cm(s.distance_m) for s in t.spins.values() if s.distance_m is not None)
-        rows.append([t.epc, t.plane or "-", *(_cm(v) for v in pos), bearings, dists,
+        per = [t.spins.get(sid) for sid in spins]
+        rows.append([t.epc, t.plane or "-", *(_cm(v) for v in pos),
+                     *(_deg(s.bearing_rad) if s is not None else "" for s in per),
+                     *(_cm(s.distance_m) if s is not None else "" for s in per),
                      _cm(t.error_m), ",".join(t.flags)])
     widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h)
               for i, h in enumerate(header)]
-    numeric = {2, 3, 4, 6, 7}
+    numeric = set(range(2, len(header) - 1))  # x, y, z, bearings, distances, error: right-aligned
 
     def line(cells):
         return "  ".join(c.rjust(w) if i in numeric else c.ljust(w)
@@ -55,6 +65,8 @@ def format_table(est: Estimates) -> str:
     out = [line(header), line(["-" * w for w in widths])] + [line(r) for r in rows]
     s = est.summary()
     foot = f"{s['located']} located, {s['failed']} not located"
+    if implausible := implausible_text(est):
+        foot += f", {implausible}"
     if "mean_error_m" in s:
         foot += (f"; error mean {_cm(s['mean_error_m'])} cm, median {_cm(s['median_error_m'])} cm,"
                  f" p90 {_cm(s['p90_error_m'])} cm, max {_cm(s['max_error_m'])} cm")
@@ -62,6 +74,9 @@ def format_table(est: Estimates) -> str:
     failed = [t for t in est.tags if not t.located]
     for t in failed:
         out.append(f"  {t.epc}: " + "; ".join(t.reasons[f] for f in t.flags))
+    for t in est.implausible_tags:  # located, but where no tag can be: say why
+        why = "; ".join(f"{f}: {t.reasons[f]}" for f in t.implausible_flags)
+        out.append(f"  {t.epc} implausible: {why}")
     return "\n".join(out)
 
 

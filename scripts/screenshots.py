@@ -1,6 +1,7 @@
 """Screenshots of both viewers on the paper-2d demo, for the docs (``make screenshots``).
 
     python scripts/screenshots.py [--out docs/img] [--seed 1] [--time 97]
+    python scripts/screenshots.py --rrd FILE.rrd --png OUT.png [--time S] [--size 1600x900]
 
 1. Rerun: the demo capture logged to a .rrd with the default layout (side panels hidden),
    opened in an offscreen Rerun viewer (``rerun --headless``, Vulkan via Mesa's lavapipe),
@@ -10,8 +11,13 @@
    SwiftShader WebGL2) with one tag selected: ``studio-paper-2d.png``; and during a live
    spin: ``studio-live.png``.
 
-Needs: rerun-sdk, viser, playwright, Chromium (/usr/bin/chromium) and mesa-vulkan-drivers.
-Every server listens on 127.0.0.1 only.
+``--rrd``: a screenshot of any .rrd (``antspin view ... --save``), once it has loaded; the time
+cursor at ``--time`` (default: the end of the recording). ``rerun --headless --screenshot-to
+OUT.png FILE.rrd`` does not wait: it shoots 10 frames after the viewer starts, and a .rrd the
+size of the demo's is not loaded by then ("Data source finished without loading a recording").
+
+Needs: rerun-sdk, viser, playwright, Chromium (/usr/bin/chromium) and mesa-vulkan-drivers
+(``--rrd``: rerun-sdk and mesa-vulkan-drivers only). Every server listens on 127.0.0.1 only.
 """
 
 from __future__ import annotations
@@ -55,21 +61,29 @@ def rerun_shot(capture, estimates, tag, t_s: float, out: Path, size=(1600, 900))
         return rrd_shot(rrd, t_s, out, size)
 
 
-def rrd_shot(rrd: Path, t_s: float, out: Path, size=(1600, 900)) -> Path:
-    """A headless Rerun viewer's screenshot of ``rrd`` with the time cursor at ``t_s``."""
+def rrd_shot(rrd: Path, t_s: float | None, out: Path, size=(1600, 900), timeout_s: float = 120.0) -> Path:
+    """A headless Rerun viewer's screenshot of ``rrd`` with the time cursor at ``t_s`` (None:
+    the end of its timeline), taken once the recording has loaded."""
     from rerun.experimental import ViewerClient
 
     with tempfile.TemporaryDirectory() as tmp:
         with sinks.headless_viewer(*size, log=Path(tmp) / "viewer.log") as viewer:
             client = ViewerClient.connect(viewer.url)
-            client.open(str(rrd))
-            deadline = time.monotonic() + 60
-            while time.monotonic() < deadline:  # wait until the recording is loaded
+            client.open(str(Path(rrd).resolve()))
+            deadline, end = time.monotonic() + timeout_s, None
+            while end is None:  # wait until the recording is loaded
                 state = client.get_state()
-                if state.recordings and any(tl.end for r in state.recordings for tl in r.timelines):
-                    break
-                time.sleep(0.3)
-            client.set_time(rv.TIMELINE, duration=t_s, play_state="paused")
+                ends = [tl.end for r in state.recordings for tl in r.timelines
+                        if tl.name == rv.TIMELINE and tl.end]
+                if ends:
+                    end = max(ends)
+                elif time.monotonic() > deadline:
+                    raise RuntimeError(f"the Rerun viewer did not load {rrd} in {timeout_s:.0f} s "
+                                       f"(its log: {(Path(tmp) / 'viewer.log').read_text()[-2000:]})")
+                else:
+                    time.sleep(0.3)
+            t_s = end / 1e9 if t_s is None else t_s  # the timeline's range is in nanoseconds
+            client.set_time(rv.TIMELINE, duration=float(t_s), play_state="paused")
             time.sleep(6.0)  # let the notices fade and the software renderer settle
             client.save_screenshot(str(out))
     return out
@@ -147,7 +161,8 @@ def device_shots(out_dir: Path, seed: int, speed_deg_s: float = 24.0, size=(1600
         rec = rv.new_recording()
         rec.save(str(rrd), default_blueprint=rv.blueprint(Capture(timeline[0], Reads.empty()), None, None,
                                                           panels=False))
-        log_live(rec, LiveSpin(timeline[0], None, speed=float("inf"), source=iter(batches.get, None)))
+        log_live(rec, LiveSpin(timeline[0], None, speed=float("inf"), source=iter(batches.get, None)),
+                 flush_every_s=float("inf"))  # a file: one chunk per entity
         rec.flush()
         t = timeline[0].spins[0]
         outs.append(rrd_shot(rrd, t.t_start_s + 0.62 * t.duration_s, out_dir / "rerun-live-llrp.png", size))
@@ -194,11 +209,33 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, default=ROOT / "docs" / "img")
     p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--time", type=float, default=97.0, help="Rerun time cursor, seconds (default 97)")
+    p.add_argument("--time", type=float, help="Rerun time cursor, seconds (default 97; with --rrd the end)")
     p.add_argument("--only", choices=["rerun", "studio", "devices"],
                    help="make one set of screenshots only (devices: a live spin through the emulators)")
+    p.add_argument("--rrd", type=Path, help="only a screenshot of this .rrd (with --png)")
+    p.add_argument("--png", type=Path, help="with --rrd: where the screenshot goes")
+    p.add_argument("--size", default="1600x900", help="with --rrd: window size WxH (default 1600x900)")
     args = p.parse_args(argv)
+    if args.rrd is not None or args.png is not None:
+        if args.rrd is None or args.png is None:
+            p.error("--rrd and --png go together")
+        if not args.rrd.is_file():
+            p.error(f"no such .rrd: {args.rrd}")
+        w, h = (int(v) for v in args.size.lower().split("x"))
+        made = [rrd_shot(args.rrd, args.time, args.png, (w, h))]
+    else:
+        made = screenshots(args)
+    for path in made:
+        px = browser.png_pixels(path.read_bytes())
+        print(f"{path}  {px.shape[1]}x{px.shape[0]}, {browser.distinct_colours(px)} colours, "
+              f"shelf {100 * browser.wood_fraction(px):.1f} %")
+    return 0
+
+
+def screenshots(args) -> list[Path]:
+    """The docs' pictures (``make screenshots``)."""
     args.out.mkdir(parents=True, exist_ok=True)
+    args.time = 97.0 if args.time is None else args.time
     scene, params, capture, est = demo(args.seed)
     tag = showcase_tag(capture, est, args.time)
     made = []
@@ -218,11 +255,7 @@ def main(argv: list[str] | None = None) -> int:
             made += studio_shots(SCENE, args.seed, args.out, tag.epc)
     if args.only in (None, "devices"):
         made += device_shots(args.out, args.seed)
-    for path in made:
-        px = browser.png_pixels(path.read_bytes())
-        print(f"{path}  {px.shape[1]}x{px.shape[0]}, {browser.distinct_colours(px)} colours, "
-              f"shelf {100 * browser.wood_fraction(px):.1f} %")
-    return 0
+    return made
 
 
 if __name__ == "__main__":

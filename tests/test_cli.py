@@ -77,3 +77,51 @@ def test_estimates_json_is_strict(cap, tmp_path):
     est.write_json(tmp_path / "e.json")  # allow_nan=False: would raise on inf/NaN
     doc = json.loads((tmp_path / "e.json").read_text())
     assert doc["options"]["max_distance_m"] is None
+
+
+def _assert_columns_line_up(table: str) -> int:
+    """Every row's cells sit in the columns the dashed rule marks: each word of a row lies
+    inside one column, each column of a data row holds at most one word, and the two
+    spaces between columns are blank on every row (same offsets). Returns the columns."""
+    import re
+
+    lines = table.splitlines()
+    rule = lines[1]
+    assert set(rule) <= {"-", " "}
+    spans = [(m.start(), m.end()) for m in re.finditer(r"-+", rule)]
+    rows = lines[2:lines.index("")]
+    assert rows
+    for n, line in enumerate([lines[0], *rows]):
+        assert len(line) <= spans[-1][1], line
+        for gap_start, gap_end in zip([e for _, e in spans[:-1]], [s for s, _ in spans[1:]], strict=True):
+            assert line[gap_start:gap_end].strip() == "", (line, gap_start)
+        words = [(m.start(), m.end()) for m in re.finditer(r"\S+", line)]
+        per_column = [sum(a <= ws and we <= b for ws, we in words) for a, b in spans]
+        assert sum(per_column) == len(words), line  # no word crosses a column's edge
+        if n:  # a data row: one value per cell
+            assert max(per_column) <= 1, line
+    return len(spans)
+
+
+def test_locate_table_lines_up_for_one_and_two_spins():
+    import dataclasses
+    from pathlib import Path
+
+    from antspin.capture import read_capture
+    from antspin.methods import get_method
+    from app.cli import format_table
+
+    root = Path(__file__).resolve().parents[1] / "captures"
+    two = read_capture(root / "paper-3d-sample")
+    assert len(two.scene.spins) == 2
+    est = get_method("paper").locate(two)
+    table = format_table(est)
+    header = table.splitlines()[0]
+    assert "A1 bearing deg" in header and "B1 bearing deg" in header and "B1 dist cm" in header
+    assert _assert_columns_line_up(table) == 5 + 2 * 2 + 2
+    # a tag seen by one spin only leaves the other spin's cells blank, in their columns
+    t0 = est.tags[0]
+    one_missing = dataclasses.replace(t0, spins={k: v for k, v in t0.spins.items() if k != "A1"})
+    _assert_columns_line_up(format_table(dataclasses.replace(est, tags=[one_missing, *est.tags[1:]])))
+    one = read_capture(root / "paper-2d-sample")
+    assert _assert_columns_line_up(format_table(get_method("paper").locate(one))) == 5 + 2 + 2

@@ -245,7 +245,8 @@ def _short_scene(seconds: float = 25.0):
     return dataclasses.replace(scene, spins=[spin]), params
 
 
-def test_live_spin_streams_reads_and_estimates(tmp_path):
+@pytest.mark.parametrize("flush_every_s", [0.0, math.inf], ids=["each batch (viewer)", "at the end (file)"])
+def test_live_spin_streams_reads_and_estimates(tmp_path, flush_every_s):
     from app.viewer.live import LiveSpin, log_live
 
     scene, params = _short_scene(60.0)  # the beam passes the last reference at about 52 s
@@ -253,7 +254,7 @@ def test_live_spin_streams_reads_and_estimates(tmp_path):
     path = tmp_path / "live.rrd"
     rec.save(str(path), default_blueprint=rv.blueprint(Capture(scene, Reads.empty()), None))
     spin = LiveSpin(scene, params, seed=3, speed=math.inf)
-    stats = log_live(rec, spin)
+    stats = log_live(rec, spin, flush_every_s=flush_every_s)
     rec.flush()
     rec.disconnect()
     assert stats.batches > 100 and stats.reads > 1000

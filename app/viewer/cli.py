@@ -15,17 +15,22 @@ sends to a running viewer (default ``rerun+http://127.0.0.1:9876/proxy``; a bare
 number works too); with none of them a native viewer is spawned when a display exists,
 else the recording is saved to ``NAME.rrd`` and the command says where. A scene file
 (``assets/scenes/*.json``) is spun live: simulated, streamed to the viewer as the reads
-arrive, each tag located as soon as the beam has passed it.
+arrive, each tag located as soon as the beam has passed it; at 8x real time in a viewer,
+as fast as possible into a file (``--speed`` sets it). SIGTERM stops ``view`` (and
+``studio``) as Ctrl-C does: the recording is flushed and disconnected, then the ``rerun``
+server it started is stopped (a native viewer's window stays open).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
 
 DEFAULT_CONNECT = "rerun+http://127.0.0.1:9876/proxy"
+LIVE_SPEED = 8.0  # x real time: a live spin shown in a viewer
 
 
 def _methods() -> list[str]:
@@ -56,8 +61,9 @@ def register(subparsers) -> None:
     view.add_argument("--live", action="store_true",
                       help="replay a capture as if live (reads streamed, tags located as the beam passes)")
     view.add_argument("--seed", type=int, default=1, help="live spin: simulator seed (default 1)")
-    view.add_argument("--speed", type=float, default=8.0,
-                      help="live spin: x real time (default 8; 0 = as fast as possible)")
+    view.add_argument("--speed", type=float, default=None,
+                      help=f"live spin: x real time, 0 = as fast as possible (default {LIVE_SPEED:g} in a "
+                           "viewer; as fast as possible to a file: --save, or no display)")
     view.set_defaults(func=cmd_view)
 
     studio = subparsers.add_parser(
@@ -96,6 +102,14 @@ def _connect_url(addr: str) -> str:
     return addr
 
 
+def live_speed(speed: float | None, to_file: bool) -> float:
+    """x real time of a live spin: ``--speed`` when given (0: as fast as possible, ``inf``);
+    else `LIVE_SPEED` for a viewer, and as fast as possible into a file (nobody watches)."""
+    if speed is None:
+        return math.inf if to_file else LIVE_SPEED
+    return speed if speed > 0 else math.inf
+
+
 def _is_scene_file(path: Path) -> bool:
     return path.is_file() and path.suffix == ".json"
 
@@ -103,6 +117,18 @@ def _is_scene_file(path: Path) -> bool:
 def cmd_view(args: argparse.Namespace) -> int:
     if not _need("rerun", "rerun-sdk[catalog]"):
         return 2
+    from . import sinks
+
+    # SIGTERM (and SIGHUP) end it as Ctrl-C does: the recording is flushed and disconnected,
+    # then the server we started is stopped, and its ports are free when we exit.
+    with sinks.interrupt_on_signals():
+        try:
+            return _view(args)
+        except KeyboardInterrupt:
+            return 130
+
+
+def _view(args: argparse.Namespace) -> int:
     import rerun as rr  # noqa: F401
 
     from antspin.capture import Capture, read_capture
@@ -129,42 +155,46 @@ def cmd_view(args: argparse.Namespace) -> int:
     blueprint = rv.blueprint(Capture(capture.scene, Reads.empty()) if live else capture, estimates, args.tag)
     rec = rv.new_recording()
     server = None
-    if args.save:
-        rec.save(str(args.save), default_blueprint=blueprint)
-        where = f"saved {args.save}  (open it with: rerun {args.save})"
-    elif args.serve:
-        server = sinks.serve_web(args.grpc_port, args.web_port)
-        rec.connect_grpc(server.url, default_blueprint=blueprint)
-        print(f"Rerun web viewer: {server.web_url}", flush=True)
-        where = f"serving at {server.web_url} (Ctrl-C to stop)"
-    elif args.connect:
-        rec.connect_grpc(_connect_url(args.connect), default_blueprint=blueprint)
-        where = f"sent to {_connect_url(args.connect)}"
-    elif sinks.has_display():
-        viewer = sinks.spawn_native()
-        rec.connect_grpc(viewer.url, default_blueprint=blueprint)
-        where = f"sent to the Rerun viewer (pid {viewer.proc.pid}, {viewer.url})"
-    else:
-        out = Path.cwd() / f"{name}.rrd"
-        rec.save(str(out), default_blueprint=blueprint)
-        where = (f"no display: saved {out}\n  view it with `rerun {out}` on a machine with a display, "
-                 f"or `antspin view {args.capture} --serve` for the web viewer")
+    to_file = bool(args.save) or not (args.serve or args.connect or sinks.has_display())
     try:
+        if args.save:
+            rec.save(str(args.save), default_blueprint=blueprint)
+            where = f"saved {args.save}  (open it with: rerun {args.save})"
+        elif args.serve:
+            server = sinks.serve_web(args.grpc_port, args.web_port)
+            rec.connect_grpc(server.url, default_blueprint=blueprint)
+            print(f"Rerun web viewer: {server.web_url}", flush=True)
+            where = f"serving at {server.web_url} (Ctrl-C to stop)"
+        elif args.connect:
+            rec.connect_grpc(_connect_url(args.connect), default_blueprint=blueprint)
+            where = f"sent to {_connect_url(args.connect)}"
+        elif not to_file:
+            viewer = sinks.spawn_native()  # detached: its window stays open after we exit
+            rec.connect_grpc(viewer.url, default_blueprint=blueprint)
+            where = f"sent to the Rerun viewer (pid {viewer.proc.pid}, {viewer.url})"
+        else:
+            out = Path.cwd() / f"{name}.rrd"
+            rec.save(str(out), default_blueprint=blueprint)
+            where = (f"no display: saved {out}\n  view it with `rerun {out}` on a machine with a display, "
+                     f"or `antspin view {args.capture} --serve` for the web viewer")
         if live:
             from .live import LiveSpin, log_live, replay
 
-            speed = args.speed if args.speed > 0 else float("inf")
+            speed = live_speed(args.speed, to_file)
             if simulate:
                 spin = LiveSpin(scene, params, seed=args.seed, method=args.method, speed=speed)
             else:
                 spin = replay(capture, args.method, speed)
             verb = "spinning" if simulate else "replaying"
-            print(f"{verb} {args.capture.name} live at {args.speed:g}x ...", flush=True)
-            stats = log_live(rec, spin)
+            pace = f"at {speed:g}x" if math.isfinite(speed) else "as fast as possible"
+            print(f"{verb} {args.capture.name} live {pace} ...", flush=True)
+            # To a file: each series in one chunk at the end, not a chunk per 0.1 s batch.
+            stats = log_live(rec, spin, flush_every_s=math.inf if to_file else 0.0)
             s = stats.summary()
+            latency = "" if to_file else (f"; read-to-log latency median {s['latency_p50_ms']:.0f} ms, "
+                                          f"max {s['latency_max_ms']:.0f} ms")
             print(f"{s['reads']:,} reads, {s['located']} tags located ({s['located_live']} while the antenna "
-                  f"turned); read-to-log latency median {s['latency_p50_ms']:.0f} ms, "
-                  f"max {s['latency_max_ms']:.0f} ms")
+                  f"turned){latency}")
         else:
             timings = rv.log_capture(rec, capture, estimates)
             from .model import summary_line
@@ -174,14 +204,13 @@ def cmd_view(args: argparse.Namespace) -> int:
         rec.flush()
         print(where, flush=True)
         if server is not None:
-            while server.alive():
-                time.sleep(0.5)
-    except KeyboardInterrupt:
-        pass
+            try:
+                while server.alive():
+                    time.sleep(0.5)
+            except KeyboardInterrupt:  # the way to end --serve: not an error
+                pass
     finally:
-        rec.flush()
-        if server is not None:
-            server.stop()
+        sinks.close(rec, server)  # flush and disconnect, then stop the server
     return 0
 
 
@@ -231,13 +260,16 @@ def show_live(timeline, batches, method: str = "paper") -> None:
 
     blueprint = rv.blueprint(Capture(timeline, Reads.empty()), None, None)
     rec = rv.new_recording()
-    if sinks.has_display():
-        viewer = sinks.spawn_native()
-        rec.connect_grpc(viewer.url, default_blueprint=blueprint)
-    else:
-        server = sinks.serve_web(None, None)
-        rec.connect_grpc(server.url, default_blueprint=blueprint)
-        print(f"Rerun web viewer: {server.web_url}", file=sys.stderr, flush=True)
-    spin = LiveSpin(timeline, None, method=method, speed=float("inf"), source=batches)
-    log_live(rec, spin)
-    rec.flush()
+    server = None
+    try:
+        if sinks.has_display():
+            viewer = sinks.spawn_native()  # detached: its window stays open after the spin
+            rec.connect_grpc(viewer.url, default_blueprint=blueprint)
+        else:
+            server = sinks.serve_web(None, None)  # ours: stopped when the spin is shown
+            rec.connect_grpc(server.url, default_blueprint=blueprint)
+            print(f"Rerun web viewer: {server.web_url}", file=sys.stderr, flush=True)
+        spin = LiveSpin(timeline, None, method=method, speed=float("inf"), source=batches)
+        log_live(rec, spin)
+    finally:
+        sinks.close(rec, server)  # flush and disconnect, then stop the server

@@ -159,9 +159,18 @@ class LiveStats:
 
 
 class RerunLive:
-    """Logs a `LiveSpin` to a Rerun recording as it runs."""
+    """Logs a `LiveSpin` to a Rerun recording as it runs.
 
-    def __init__(self, rec, spin: LiveSpin):
+    Every batch's rows (the turning antenna, the tags lit, each tag's raw reads) are queued
+    per entity and sent with one `send_columns` call per entity once ``flush_every_s`` of
+    capture time has passed: 0 (a viewer watching) sends every batch at once; ``math.inf``
+    (a file) sends each entity once, at the end (or when `MAX_QUEUED_ROWS` are queued), so
+    the .rrd holds a chunk per entity instead of one per entity and 0.1 s batch (each chunk
+    costs about 1.4 kB of header in a .rrd). Static styles are sent once per entity."""
+
+    MAX_QUEUED_ROWS = 250_000
+
+    def __init__(self, rec, spin: LiveSpin, flush_every_s: float = 0.0):
         from . import rerun_view as rv
 
         self.rv, self.rec, self.spin = rv, rec, spin
@@ -169,11 +178,18 @@ class RerunLive:
         self.styles = rv._styles()
         self.names = model.tag_names(self.scene)
         self.positions = {t.epc: t.position_m for t in self.scene.tags if t.position_m is not None}
-        self.started: set[str] = set()  # series whose style was sent
+        self.started: set = set()  # entities whose static style was sent
         self.located: dict[str, TagEstimate] = {}
         self.chan = None
         self.stats = LiveStats()
         self._rssi_range = (-75.0, -35.0)
+        self.flush_every_s = flush_every_s
+        self._flushed_at: float | None = None  # capture clock of the last flush (or of the start)
+        self._rotor: dict[str, list[tuple[float, np.ndarray]]] = {}  # entity -> (time, quaternion)
+        self._lit: list[tuple[float, np.ndarray, np.ndarray]] = []  # (time, positions, colours)
+        self._series: dict[str, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}  # (t, rssi, colours)
+        self._queued = 0
+        self._legend_due = False
 
     def start(self) -> None:
         empty = Capture(self.scene, Reads.empty([a.id for a in self.scene.antennas],
@@ -190,15 +206,14 @@ class RerunLive:
     def step(self, step: LiveStep) -> None:
         import rerun as rr
 
-        rv, rec, b = self.rv, self.rec, step.batch
+        b = step.batch
         now = step.now_s
         # The antenna(s) turning: the nominal azimuth of every spin running now.
         for spin in self.scene.spins:
             if spin.t_start_s - 1.0 <= now <= spin.t_end_s + 1.0:
                 az = float(Rotation.nominal(spin).azimuth_rad(min(max(now, spin.t_start_s), spin.t_end_s)))
-                quat = model.yaw_quaternions(np.array([az]))
-                rec.send_columns(f"world/antennas/{spin.antenna}/rotor", indexes=[rv._Times(np.array([now]))],
-                                 columns=rr.Transform3D.columns(quaternion=quat))
+                path = f"world/antennas/{spin.antenna}/rotor"
+                self._rotor.setdefault(path, []).append((now, model.yaw_quaternions(np.array([az]))[0]))
         # The tags being read light up where they are.
         epcs = np.asarray(b.epcs, dtype=object)[b.epc]
         uniq, inv = np.unique(epcs, return_inverse=True)
@@ -206,15 +221,13 @@ class RerunLive:
         np.maximum.at(best, inv, b.rssi_dbm)
         pos = [self.positions.get(e) for e in uniq]
         keep = [k for k, p in enumerate(pos) if p is not None]
-        cols = rr.Points3D.columns(positions=np.array([pos[k] for k in keep]).reshape(-1, 3),
-                                   colors=rv.rssi_colors(best[keep], *self._rssi_range))
-        rec.send_columns("world/reads", indexes=[rv._Times(np.array([now]))],
-                         columns=[*cols.partition([len(keep)])])
+        self._lit.append((now, np.array([pos[k] for k in keep], dtype=np.float32).reshape(-1, 3),
+                          self.rv.rssi_colors(best[keep], *self._rssi_range).reshape(-1, 3)))
         if "world/reads" not in self.started:
-            rec.log("world/reads", rr.Points3D.from_fields(radii=0.016), static=True)
+            self.rec.log("world/reads", rr.Points3D.from_fields(radii=0.016), static=True)
             self.started.add("world/reads")
         # Raw reads per tag and spin.
-        batch = rv._SeriesBatch(static_styles=True)
+        grey = np.array(model.TRACE["rssi"], np.uint8)
         for spin in self.scene.spins:
             a_code = b.antenna_ids.index(spin.antenna) if spin.antenna in b.antenna_ids else -1
             inside = (b.antenna == a_code) & (b.t_s >= spin.t_start_s) & (b.t_s <= spin.t_end_s)
@@ -223,20 +236,54 @@ class RerunLive:
             for k in np.unique(b.epc[inside]):
                 sel = inside & (b.epc == k)
                 path = f"traces/{b.epcs[k]}/{spin.id}/reads"
-                style = None
                 if path not in self.started:
-                    style = self.styles["reads"]
+                    self.rec.log(path, self.styles["reads"].archetype, static=True)
                     self.started.add(path)
-                grey = np.tile(np.array(model.TRACE["rssi"], np.uint8), (int(sel.sum()), 1))
-                batch.add(path, b.t_s[sel], b.rssi_dbm[sel], grey, style)
-        batch.send(rec)
+                n = int(sel.sum())
+                self._series.setdefault(path, []).append((b.t_s[sel], b.rssi_dbm[sel], np.tile(grey, (n, 1))))
+                self._queued += n
+        self._queued += 1 + len(keep)
         if step.located:
             self.stats.located_live += sum(t.located for t in step.located)
             self.show_located(step.located, now)
+        if self._flushed_at is None:
+            self._flushed_at = now
+        if now - self._flushed_at >= self.flush_every_s or self._queued >= self.MAX_QUEUED_ROWS:
+            self.flush(now)
         done = time.perf_counter()
         self.stats.reads += len(b)
         self.stats.batches += 1
         self.stats.latency_s.extend((done - step.arrived_wall_s).tolist())
+
+    def flush(self, now: float | None = None) -> None:
+        """Send what is queued: one `send_columns` call per entity."""
+        import rerun as rr
+
+        rv, rec = self.rv, self.rec
+        for path, rows in self._rotor.items():
+            if rows:
+                rec.send_columns(path, indexes=[rv._Times(np.array([t for t, _ in rows]))],
+                                 columns=rr.Transform3D.columns(quaternion=np.stack([q for _, q in rows])))
+        self._rotor = {}
+        if self._lit:
+            cols = rr.Points3D.columns(positions=np.concatenate([p for _, p, _ in self._lit]),
+                                       colors=np.concatenate([c for _, _, c in self._lit]))
+            rec.send_columns("world/reads", indexes=[rv._Times(np.array([t for t, _, _ in self._lit]))],
+                             columns=[*cols.partition([len(p) for _, p, _ in self._lit])])
+            self._lit = []
+        if self._series:
+            batch = rv._SeriesBatch(static_styles=True)
+            for path, parts in self._series.items():
+                t, y, c = (np.concatenate(col) for col in zip(*parts, strict=True))
+                batch.add(path, t, y, c)
+            batch.send(rec)
+            self._series = {}
+        if self._legend_due:
+            rec.log("legend", self._legend(), static=True)
+            self._legend_due = False
+        self._queued = 0
+        if now is not None:
+            self._flushed_at = now
 
     def show_located(self, tags: list[TagEstimate], now: float) -> None:
         """Log the located set at ``now`` (points, errors, rays) and the new tags' fitted traces."""
@@ -253,15 +300,21 @@ class RerunLive:
             rec.send_columns("world/tags/located", indexes=[times], columns=[*rr.Points3D.columns(
                 positions=pos, colors=np.array([model.quality_color(t) for t in tags_all], np.uint8),
                 labels=[self.names.get(t.epc, t.epc) for t in tags_all]).partition([len(tags_all)])])
-            style = rr.Points3D.from_fields(radii=0.032, show_labels=len(tags_all) <= 24)
-            rec.log("world/tags/located", style, static=True)
+            show_labels = len(tags_all) <= 24
+            if ("world/tags/located", show_labels) not in self.started:  # only when it changes
+                self.started.discard(("world/tags/located", not show_labels))
+                self.started.add(("world/tags/located", show_labels))
+                rec.log("world/tags/located", rr.Points3D.from_fields(radii=0.032, show_labels=show_labels),
+                        static=True)
             err = [t for t in tags_all if t.truth_m is not None]
             if err:
                 strips = np.array([[t.truth_m, t.position_m] for t in err], dtype=np.float32)
                 rec.send_columns("world/tags/errors", indexes=[times],
                                  columns=[*rr.LineStrips3D.columns(strips=strips).partition([len(err)])])
-                rec.log("world/tags/errors", rr.LineStrips3D.from_fields(
-                    colors=[(*model.ERROR_LINE, 255)], radii=0.004), static=True)
+                if "world/tags/errors" not in self.started:
+                    self.started.add("world/tags/errors")
+                    rec.log("world/tags/errors", rr.LineStrips3D.from_fields(
+                        colors=[(*model.ERROR_LINE, 255)], radii=0.004), static=True)
         reads = self.spin.locator.reads()
         cap = Capture(self.scene, reads)
         est = Estimates(self.method, list(self.located.values()))
@@ -272,8 +325,10 @@ class RerunLive:
                 cols = rr.LineStrips3D.columns(strips=np.array(strips, dtype=np.float32))
                 rec.send_columns(f"world/rays/{sid}", indexes=[times],
                                  columns=[*cols.partition([len(strips)])])
-                rec.log(f"world/rays/{sid}", rr.LineStrips3D.from_fields(colors=[(*model.RAY, 150)],
-                                                                         radii=0.0025), static=True)
+                if f"world/rays/{sid}" not in self.started:
+                    self.started.add(f"world/rays/{sid}")
+                    rec.log(f"world/rays/{sid}", rr.LineStrips3D.from_fields(colors=[(*model.RAY, 150)],
+                                                                             radii=0.0025), static=True)
         index = model.spin_read_index(cap)
         if self.chan is None:
             self.chan = rv.ChannelColors(reads.channel_mhz)
@@ -287,17 +342,21 @@ class RerunLive:
             rec.log(f"traces/{t.epc}/info", rr.TextDocument(model.tag_report(t, self.method),
                                                             media_type=rr.MediaType.MARKDOWN), static=True)
         batch.send(rec)
-        rec.log("legend", self._legend(), static=True)
+        self._legend_due = True  # sent with the next flush
 
 
-def log_live(rec, spin: LiveSpin, on_step=None) -> LiveStats:
-    """Run ``spin`` and log it to ``rec`` as it goes; returns the latency statistics."""
-    live = RerunLive(rec, spin)
+def log_live(rec, spin: LiveSpin, on_step=None, flush_every_s: float = 0.0) -> LiveStats:
+    """Run ``spin`` and log it to ``rec`` as it goes; returns the latency statistics.
+    ``flush_every_s``: see `RerunLive` (``math.inf`` for a file: compact, sent at the end)."""
+    live = RerunLive(rec, spin, flush_every_s=flush_every_s)
     live.start()
-    for step in spin:
-        live.step(step)
-        if on_step is not None:
-            on_step(step, live)
+    try:
+        for step in spin:
+            live.step(step)
+            if on_step is not None:
+                on_step(step, live)
+    finally:
+        live.flush()  # what is queued, also when the spin is cut short
     # `finish` locates what is left and locates anew tags read again since; show those whose
     # estimate is new or moved (the others are already on screen).
     changed = []
@@ -308,6 +367,7 @@ def log_live(rec, spin: LiveSpin, on_step=None) -> LiveStats:
             changed.append(t)
     if changed:
         live.show_located(changed, max(s.t_end_s for s in spin.scene.spins))
+        live.flush()
     return live.stats
 
 

@@ -11,7 +11,11 @@ per call. Entities (``world`` is z-up, metres; the timeline is ``capture_time``)
 - ``world/tags/truth``: every tag where it really is (a label mesh per tag);
   ``world/tags/references``: reference tags; ``world/tags/located``: estimates, coloured by
   quality, each appearing when the beam has passed it; ``world/tags/errors``: truth to
-  estimate; ``world/tags/failed``: tags that could not be located (at their truth);
+  estimate; ``world/tags/implausible``: a magenta box around each located tag whose
+  position is implausible (below the floor, outside the scene, a clamped height), ``.../why``
+  the words above it, and ``.../below_floor`` a line down from the floor to it (a shelf that
+  would hide one is drawn translucent); ``world/tags/failed``: tags that could not be
+  located (at their truth);
   ``world/reads``: the tags read in the last 0.2 s, lit by their RSSI (the beam sweeping).
 - ``world/rays/SPIN``: each tag's bearing from that spin (horizontal ray, then down/up
   to the estimate).
@@ -30,6 +34,8 @@ import numpy as np
 
 from antspin.capture import Capture
 from antspin.estimate import Estimates
+from antspin.plausibility import PlausibleVolume
+from antspin.scene import Scene
 
 from . import model
 from .meshes import Mesh, part, quat_xyzw, shelf_mesh, stand_mesh, tag_rotation, trs
@@ -372,7 +378,9 @@ def log_estimates(rec, capture: Capture, estimates: Estimates, bin_s: float = 0.
                 *rr.LineStrips3D.columns(strips=strips[eidx]).partition(n_err)])
             rec.log("world/tags/errors", rr.LineStrips3D.from_fields(colors=[(*model.ERROR_LINE, 255)],
                                                                       radii=0.004), static=True)
-        log_uncertainty(rec, [tags[k] for k in order], steps, counts)
+        in_order = [tags[k] for k in order]
+        log_uncertainty(rec, in_order, steps, counts)
+        log_implausible(rec, capture.scene, in_order, steps, counts, names)
     failed = [t for t in estimates.tags if not t.located and t.truth_m is not None]
     if failed:
         rec.log("world/tags/failed", rr.Points3D(
@@ -391,6 +399,69 @@ def log_estimates(rec, capture: Capture, estimates: Estimates, bin_s: float = 0.
             *rr.LineStrips3D.columns(strips=strips[idx]).partition(counts)])
         rec.log(f"world/rays/{sid}", rr.LineStrips3D.from_fields(colors=[(*model.RAY, 150)], radii=0.0025),
                 static=True)
+
+
+#: Alpha of a shelf that an implausible estimate sits in or under (a board would hide it).
+SEE_THROUGH_ALPHA = 90
+
+
+def _hides(shelf, position_m: np.ndarray, margin_m: float) -> bool:
+    """Whether ``shelf`` can hide a point: inside its footprint (grown by ``margin_m``) and
+    no higher than its top."""
+    d = np.asarray(position_m, dtype=float) - shelf.center_m
+    c, s = np.cos(shelf.yaw_rad), np.sin(shelf.yaw_rad)
+    along, across = c * d[0] + s * d[1], -s * d[0] + c * d[1]
+    half = 0.5 * np.asarray(shelf.size_m, dtype=float)
+    return bool(abs(along) <= half[0] + margin_m and abs(across) <= half[1] + margin_m
+                and d[2] <= half[2] + margin_m)
+
+
+def log_implausible(rec, scene: Scene, tags_in_order, steps: np.ndarray, counts: np.ndarray,
+                    names: dict[str, str] | None = None) -> None:
+    """``world/tags/implausible``: a box outline (`model.IMPLAUSIBLE`) around each located tag
+    whose position is implausible, appearing with the tag (same snapshots as
+    ``world/tags/located``: the first ``counts[k]`` of ``tags_in_order`` at ``steps[k]``);
+    ``.../why``: what is wrong, labelled above the box; ``.../below_floor``: a line from the
+    floor down to each tag below it. Shelves such a tag sits in or under turn translucent,
+    so that nothing hides it."""
+    import rerun as rr
+
+    has = [k for k, t in enumerate(tags_in_order) if t.implausible]
+    if not has:
+        return
+    names = names or {}
+    marked = [tags_in_order[k] for k in has]
+    pos = np.array([t.position_m for t in marked], dtype=np.float32)
+    labels = [f"{names.get(t.epc, model.short_epc(t.epc))}: {model.implausible_label(t)}" for t in marked]
+    n = np.searchsorted(np.array(has), counts, side="left")  # marked among the revealed
+    idx = np.concatenate([np.arange(c) for c in n]).astype(np.int64)
+    half = np.full((idx.size, 3), model.IMPLAUSIBLE_HALF_M, dtype=np.float32)
+    cols = rr.Boxes3D.columns(centers=pos[idx], half_sizes=half)
+    rec.send_columns("world/tags/implausible", indexes=[_Times(steps)], columns=[*cols.partition(n)])
+    rec.log("world/tags/implausible", rr.Boxes3D.from_fields(
+        colors=[(*model.IMPLAUSIBLE, 255)], radii=0.004, fill_mode=rr.components.FillMode.MajorWireframe),
+        static=True)
+    # The words sit just above the box: a label at its centre would cover the tag's own.
+    above = pos + np.array([0.0, 0.0, model.IMPLAUSIBLE_HALF_M + 0.025], dtype=np.float32)
+    cols = rr.Points3D.columns(positions=above[idx], labels=[labels[i] for i in idx])
+    rec.send_columns("world/tags/implausible/why", indexes=[_Times(steps)], columns=[*cols.partition(n)])
+    rec.log("world/tags/implausible/why", rr.Points3D.from_fields(
+        colors=[(*model.IMPLAUSIBLE, 255)], radii=0.004, show_labels=len(marked) <= 24), static=True)
+    below = [k for k, t in enumerate(marked) if "below_floor" in t.flags]
+    if below:
+        floor_z = PlausibleVolume.of_scene(scene).floor_z_m
+        drops = np.stack([pos[below], pos[below]], axis=1)
+        drops[:, 0, 2] = floor_z
+        nb = np.searchsorted(np.array(below), n, side="left")
+        bidx = np.concatenate([np.arange(c) for c in nb]).astype(np.int64)
+        rec.send_columns("world/tags/implausible/below_floor", indexes=[_Times(steps)], columns=[
+            *rr.LineStrips3D.columns(strips=drops[bidx]).partition(nb)])
+        rec.log("world/tags/implausible/below_floor", rr.LineStrips3D.from_fields(
+            colors=[(*model.IMPLAUSIBLE, 255)], radii=0.003), static=True)
+    for shelf in scene.shelves:
+        if any(_hides(shelf, p, model.IMPLAUSIBLE_HALF_M) for p in pos):
+            rec.log(f"world/shelves/{shelf.id}", rr.Mesh3D.from_fields(
+                albedo_factor=_rgba32((255, 255, 255), SEE_THROUGH_ALPHA)), static=True)
 
 
 def uncertainty_ellipsoids(covariances: np.ndarray, sigmas: float = 2.0, min_half_m: float = 0.002
@@ -552,6 +623,8 @@ def legend_markdown(estimates: Estimates | None) -> str:
     if estimates is not None:
         lines += [f"**{estimates.method}**: {model.summary_line(estimates)}", ""]
     lines += [f"- {sq[k]} located, {v[1]}" for k, v in model.QUALITY.items() if k in sq]
+    lines += [f"- magenta box = {model.QUALITY['implausible'][1]}; magenta line = how far below "
+              "the floor"]
     lines += ["- 🟪 reference tag · ⬜ label = true position · red line = error",
               "- blue lobe = antenna beam (one-way cos^q pattern) · blue lines = bearing rays",
               "- yellow dots = tags being read now (brighter = stronger RSSI)", "",
@@ -710,5 +783,5 @@ def bench_rerun(repeat: int = 1) -> str:
     return "\n".join(rows)
 
 
-__all__ = ["blueprint", "bench_rerun", "log_capture", "log_estimates", "log_read_flashes", "log_scene",
-           "log_trace", "log_traces", "save_rrd", "TIMELINE"]
+__all__ = ["blueprint", "bench_rerun", "log_capture", "log_estimates", "log_implausible", "log_read_flashes",
+           "log_scene", "log_trace", "log_traces", "save_rrd", "TIMELINE"]

@@ -4,15 +4,26 @@ Both ``rr.spawn`` and ``rr.serve_grpc``/``rr.serve_web_viewer`` listen on every 
 (0.0.0.0) and take no host argument. The ``rerun`` binary takes ``--bind``, so for a
 native viewer and for ``--serve`` we start the binary ourselves with ``--bind 127.0.0.1``
 and connect the SDK to it over gRPC on loopback. Nothing here listens beyond this machine.
+
+A server we start dies with us, however we end (POSIX): it runs in a process group of its
+own, so a Ctrl-C in the terminal reaches only us and we stop it in order (the recording
+flushed and disconnected first, so Rerun has nothing to complain about: `close`); and a
+watchdog in that group, holding a pipe from us, stops the group when the pipe closes,
+i.e. when we die, even by SIGKILL. `interrupt_on_signals` makes SIGTERM and SIGHUP raise
+`KeyboardInterrupt` like Ctrl-C, so the ``finally`` blocks that stop servers run.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -73,6 +84,34 @@ def grpc_url(port: int, host: str = LOOPBACK) -> str:
     return f"rerun+http://{host}:{port}/proxy"
 
 
+# The watchdog: blocks on a pipe from the process that started the server; when the pipe
+# closes (that process stopped the server, ended, or was killed), it stops its own process
+# group: SIGTERM, then SIGKILL, which ends the watchdog too. It ignores the signals the
+# group gets from `RerunProcess.stop` and from a terminal; ``-I -S``: no site, nothing else.
+_WATCHDOG = """
+import os, signal, sys, time
+for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+    signal.signal(s, signal.SIG_IGN)
+try:
+    while os.read(0, 65536):
+        pass
+except OSError:
+    pass
+os.killpg(0, signal.SIGTERM)
+time.sleep(float(sys.argv[1]))
+os.killpg(0, signal.SIGKILL)
+"""
+
+
+def _start_watchdog(grace_s: float) -> subprocess.Popen | None:
+    """A watchdog leading a new process group (in our session, so others can join it)."""
+    if os.name != "posix" or not sys.executable:
+        return None
+    return subprocess.Popen([sys.executable, "-I", "-S", "-c", _WATCHDOG, str(grace_s)],
+                            stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            process_group=0)
+
+
 @dataclass
 class RerunProcess:
     """A ``rerun`` binary we started (viewer or server), bound to loopback."""
@@ -82,6 +121,8 @@ class RerunProcess:
     web_port: int | None = None
     log: Path | None = None
     extra: dict = field(default_factory=dict)
+    pgid: int | None = None  # its process group (POSIX): stopped as a whole
+    watchdog: subprocess.Popen | None = None
 
     @property
     def url(self) -> str:
@@ -98,14 +139,38 @@ class RerunProcess:
     def alive(self) -> bool:
         return self.proc.poll() is None
 
+    def _signal(self, sig: int) -> None:
+        """``sig`` to its process group while that group is surely still ours (its watchdog, or
+        rerun leading it, not yet reaped: a group id is not reused while a member lives)."""
+        try:
+            if self.watchdog is not None and self.watchdog.poll() is None:
+                os.killpg(self.pgid, sig)
+            elif self.proc.poll() is None:
+                if self.pgid is not None:
+                    os.killpg(self.pgid, sig)
+                else:
+                    self.proc.send_signal(sig)
+        except (ProcessLookupError, PermissionError):
+            pass
+
     def stop(self, timeout_s: float = 5.0) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(timeout_s)
+        """Terminate it (its whole process group), kill it after ``timeout_s``, and reap it."""
+        try:
+            if self.proc.poll() is None:
+                self._signal(signal.SIGTERM)
+                try:
+                    self.proc.wait(timeout_s)
+                except subprocess.TimeoutExpired:
+                    self._signal(signal.SIGKILL)
+                    self.proc.wait(timeout_s)
+        finally:
+            if self.watchdog is not None:
+                # Whatever is left of the group (the watchdog, anything rerun started) goes too.
+                self._signal(signal.SIGKILL)
+                with contextlib.suppress(OSError):
+                    self.watchdog.stdin.close()
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    self.watchdog.wait(timeout_s)
 
     def __enter__(self) -> RerunProcess:
         return self
@@ -115,14 +180,31 @@ class RerunProcess:
 
 
 def start_rerun(args: list[str], grpc_port: int, web_port: int | None = None, env: dict | None = None,
-                log: Path | None = None, wait: bool = True, detach: bool = False) -> RerunProcess:
+                log: Path | None = None, wait: bool = True, detach: bool = False,
+                grace_s: float = 3.0) -> RerunProcess:
     """Start the rerun binary with ``--bind 127.0.0.1`` and wait until its gRPC port listens.
-    ``detach``: in its own session, so it outlives us and a Ctrl-C in our terminal."""
+
+    ``detach``: in its own session, so it outlives us and a Ctrl-C in our terminal (a native
+    viewer's window stays open). Otherwise it is ours: in a process group of its own with a
+    watchdog that stops the group (SIGTERM, SIGKILL after ``grace_s``) once we are gone."""
     cmd = [rerun_binary(), "--bind", LOOPBACK, "--port", str(grpc_port), *args]
+    watchdog = None if detach else _start_watchdog(grace_s)
+    group = {} if os.name != "posix" else (
+        {"start_new_session": True} if watchdog is None else {"process_group": watchdog.pid})
     out = open(log, "w") if log is not None else subprocess.DEVNULL  # noqa: SIM115
-    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
-                            env={**os.environ, **(env or {})}, start_new_session=detach)
-    rp = RerunProcess(proc, grpc_port, web_port, log)
+    try:
+        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
+                                env={**os.environ, **(env or {})}, **group)
+    except BaseException:
+        if watchdog is not None:
+            watchdog.kill()
+            watchdog.wait()
+        raise
+    finally:
+        if log is not None:
+            out.close()  # the child has its own copy
+    pgid = None if os.name != "posix" else (proc.pid if watchdog is None else watchdog.pid)
+    rp = RerunProcess(proc, grpc_port, web_port, log, pgid=pgid, watchdog=watchdog)
     if wait:
         try:
             wait_for_port(grpc_port, proc=proc)
@@ -158,6 +240,60 @@ def headless_viewer(width: int = 1600, height: int = 900, log: Path | None = Non
 
 def connect(rec, url: str, blueprint=None) -> None:
     rec.connect_grpc(url, default_blueprint=blueprint)
+
+
+def close(rec, server: RerunProcess | None = None, timeout_s: float = 30.0) -> None:
+    """Flush ``rec`` and disconnect it from its sink, then stop ``server``. In that order:
+    a recording flushed (also by Rerun's own exit hook) to a server already gone prints
+    "Failed to flush sink ... gRPC connection severed"."""
+    try:
+        rec.flush(timeout_sec=timeout_s)
+        rec.disconnect()
+    finally:
+        if server is not None:
+            server.stop()
+
+
+_GRACEFUL = (signal.SIGTERM, signal.SIGHUP) if hasattr(signal, "SIGHUP") else (signal.SIGTERM,)
+
+
+def interrupt_on_sigterm() -> Callable[[], None]:
+    """From now on SIGTERM and SIGHUP raise `KeyboardInterrupt` in the main thread, as Ctrl-C
+    does, so ``finally`` blocks run and the servers we started are stopped (by default
+    Python dies of them at once). Only the first raises; later ones are ignored while we
+    shut down. Signals someone set to be ignored (``nohup``) stay ignored. Returns a
+    function that restores the previous handlers. Does nothing outside the main thread."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    previous: dict[int, object] = {}
+    fired = False
+
+    def handler(signum, _frame):
+        nonlocal fired
+        if fired:
+            return
+        fired = True
+        raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
+
+    for sig in _GRACEFUL:
+        if signal.getsignal(sig) is signal.SIG_DFL:
+            previous[sig] = signal.signal(sig, handler)
+
+    def restore() -> None:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+    return restore
+
+
+@contextlib.contextmanager
+def interrupt_on_signals() -> Iterator[None]:
+    """`interrupt_on_sigterm` for the duration of a ``with`` block."""
+    restore = interrupt_on_sigterm()
+    try:
+        yield
+    finally:
+        restore()
 
 
 def listening(port: int) -> list[str]:
