@@ -9,7 +9,8 @@
    as ``rerun-paper-2d.png``.
 2. Studio: the same scene in the Viser studio, opened in headless Chromium (Playwright,
    SwiftShader WebGL2) with one tag selected: ``studio-paper-2d.png``; and during a live
-   spin: ``studio-live.png``.
+   spin: ``studio-live.png``; and the demo flow, clicked through step by step
+   (``studio-demo-*.png``, `demo_flow_shots`).
 
 ``--rrd``: a screenshot of any .rrd (``antspin view ... --save``), once it has loaded; the time
 cursor at ``--time`` (default: the end of the recording). ``rerun --headless --screenshot-to
@@ -125,6 +126,59 @@ def studio_shots(scene_path: Path, seed: int, out_dir: Path, tag_epc: str | None
             pg.screenshot(path=str(outs[-1]))
     finally:
         studio.stop()
+    return outs
+
+
+def demo_flow_shots(out_dir: Path, size=(1600, 900)) -> list[Path]:
+    """The studio as a visitor at a demo clicks through it, a picture per step:
+    ``studio-demo-1-open.png`` (a sample chosen in Open), ``-2-tag`` (a tag clicked),
+    ``-3-spin`` (Spin: the recording replayed, mid-spin), ``-4-method`` (the method
+    switched), ``-5-export`` (Save JSON asking before it overwrites). Every step is a click
+    in the page except the tag (picking on a software-rendered canvas is not reliable:
+    the same callback a click fires is called). Raises if any step shows an error."""
+    from app.viewer.studio import Studio
+
+    outs: list[Path] = []
+    with tempfile.TemporaryDirectory() as work, Studio(port=sinks.free_port(), work=Path(work)) as studio, \
+            browser.page(*size) as pg:
+        def shot(name: str) -> None:
+            if "⚠" in studio.g_summary.content:
+                raise RuntimeError(f"{name}: the studio shows an error: {studio.g_summary.content}")
+            time.sleep(2.0)
+            outs.append(out_dir / f"studio-demo-{name}.png")
+            pg.screenshot(path=str(outs[-1]))
+
+        pg.goto(studio.url(), wait_until="domcontentloaded")
+        pg.add_style_tag(content=browser.HIDE_NOTICES)
+        pg.get_by_text("ANTspin studio").first.wait_for(timeout=30_000)
+        browser.choose(pg, "Open", "captures/paper-2d-sample")
+        browser.wait_for_summary(studio, "located")
+        _settle(pg)
+        shot("1-open")
+        epc = model.worst_tag(studio.estimates).epc
+        studio.on_pick("/tags/located", studio.picks["/tags/located"].index(epc))
+        pg.get_by_text(epc).first.wait_for(timeout=20_000)
+        shot("2-tag")
+        studio.g_speed.value = 8
+        browser.press(pg, "Spin ▶")
+        deadline = time.monotonic() + 120
+        while (not studio.spinning or studio.progress < 0.6) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        outs.append(out_dir / "studio-demo-3-spin.png")  # while it turns
+        pg.screenshot(path=str(outs[-1]))
+        browser.wait_for_summary(studio, "located", timeout_s=180)  # the replay's end
+        browser.choose(pg, "Method", "multichannel")
+        browser.wait_for_summary(studio, "method **multichannel**")
+        studio.select(epc)
+        shot("4-method")
+        pg.get_by_text("Export", exact=True).click()
+        browser.press(pg, "Save JSON")
+        browser.wait_for_summary(studio, "saved")
+        browser.press(pg, "Save JSON")
+        pg.get_by_role("button", name="Overwrite").wait_for(timeout=20_000)
+        shot("5-export")
+        browser.press(pg, "Overwrite")
+        browser.wait_for_summary(studio, "saved")
     return outs
 
 
@@ -253,6 +307,7 @@ def screenshots(args) -> list[Path]:
             print(f"skipping the studio screenshots: {why}", file=sys.stderr)
         else:
             made += studio_shots(SCENE, args.seed, args.out, tag.epc)
+            made += demo_flow_shots(args.out)
     if args.only in (None, "devices"):
         made += device_shots(args.out, args.seed)
     return made

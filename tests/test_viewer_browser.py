@@ -73,26 +73,7 @@ def demo(tmp_path):
     st.stop()
 
 
-def _field(pg, label: str):
-    """The text input in a GUI label's row (with a hint, Viser's input loses the label's id)."""
-    import re
-
-    label = pg.locator("label", has_text=re.compile(f"^{re.escape(label)}$")).first
-    return label.locator("xpath=ancestor::div[.//input][1]//input").first
-
-
-def _choose(pg, label: str, option: str) -> None:
-    pg.get_by_label(label, exact=True).click()
-    pg.get_by_role("option", name=option, exact=True).click()
-
-
-def _summary_says(studio, text: str, timeout_s: float = 60.0) -> str:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if text in studio.g_summary.content and not studio.spinning:
-            return studio.g_summary.content
-        time.sleep(0.2)
-    raise AssertionError(f"the summary never said {text!r}: {studio.g_summary.content!r}")
+_field, _choose, _summary_says = browser.field, browser.choose, browser.wait_for_summary
 
 
 def test_a_demo_by_clicks_open_spin_switch_method_export(demo):

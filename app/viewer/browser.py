@@ -80,3 +80,37 @@ def wood_fraction(pixels: np.ndarray) -> float:
 def distinct_colours(pixels: np.ndarray) -> int:
     flat = (pixels[..., 0].astype(np.int64) << 16) | (pixels[..., 1].astype(np.int64) << 8) | pixels[..., 2]
     return int(np.unique(flat).size)
+
+
+# ---------------------------------------------------------------------- clicking the studio
+
+
+def field(pg, label: str):
+    """The input in a GUI row labelled ``label`` (with a hint, Viser's input loses the
+    label's id, so Playwright's get_by_label cannot find it)."""
+    import re
+
+    row = pg.locator("label", has_text=re.compile(f"^{re.escape(label)}$")).first
+    return row.locator("xpath=ancestor::div[.//input][1]//input").first
+
+
+def choose(pg, label: str, option: str) -> None:
+    """Pick ``option`` in the dropdown labelled ``label``, as a user clicks it."""
+    pg.get_by_label(label, exact=True).click()
+    pg.get_by_role("option", name=option, exact=True).click()
+
+
+def press(pg, button: str) -> None:
+    pg.get_by_role("button", name=button, exact=True).click()
+
+
+def wait_for_summary(studio, text: str, timeout_s: float = 60.0) -> str:
+    """The studio's summary once it says ``text`` and no spin is running."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if text in studio.g_summary.content and not studio.spinning:
+            return studio.g_summary.content
+        time.sleep(0.2)
+    raise TimeoutError(f"the summary never said {text!r}: {studio.g_summary.content!r}")
