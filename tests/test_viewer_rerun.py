@@ -287,6 +287,26 @@ def test_replayed_capture_locates_tags_while_the_beam_turns(tmp_path, capture_2d
     assert len(rows[-1][1]) == len(capture_2d.scene.targets)
 
 
+def test_a_live_spin_boxes_its_implausible_tags_as_a_recording_does(tmp_path):
+    from antspin.capture import read_capture
+    from app.viewer.live import log_live, replay
+
+    capture = read_capture(Path(__file__).resolve().parents[1] / "captures" / "paper-2d-sample")
+    rec = rv.new_recording()
+    path = tmp_path / "replay.rrd"
+    rec.save(str(path))
+    spin = replay(capture, speed=math.inf)
+    log_live(rec, spin, flush_every_s=math.inf)
+    rec.flush()
+    rec.disconnect()
+    bad = spin.final.implausible_tags
+    assert bad, "the sample has no implausible tag left to draw"
+    rows = _temporal_rows(_chunks(path)["/world/tags/implausible"], "Boxes3D:centers")
+    assert len(rows[-1][1]) == len(bad)
+    np.testing.assert_allclose(sorted(map(tuple, rows[-1][1])), sorted(tuple(t.position_m) for t in bad),
+                               atol=1e-4)
+
+
 def test_live_spin_paced_at_real_time_logs_every_read():
     """At 1x the reads are released on the capture clock (latency: ``antspin bench viewer``)."""
     from antspin.sim import simulate

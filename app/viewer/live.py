@@ -306,6 +306,9 @@ class RerunLive:
                 self.started.add(("world/tags/located", show_labels))
                 rec.log("world/tags/located", rr.Points3D.from_fields(radii=0.032, show_labels=show_labels),
                         static=True)
+            # where no tag can be: boxed, as in a recording (one snapshot of the located set)
+            rv.log_implausible(rec, self.scene, tags_all, np.array([now]), np.array([len(tags_all)]),
+                               self.names)
             err = [t for t in tags_all if t.truth_m is not None]
             if err:
                 strips = np.array([[t.truth_m, t.position_m] for t in err], dtype=np.float32)
