@@ -18,10 +18,11 @@ same seed; a recorded capture is located again with the edited geometry).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
 import math
 import threading
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -64,12 +65,10 @@ class Studio:
                  verbose: bool = False):
         import viser
 
-        if not is_loopback(host):
-            warnings.warn(f"studio listening on {host}: reachable from other machines (token required)",
-                          stacklevel=2)
         self.folders = DataFolders.default(data, work)
         self.guard = Guard.for_bind(host, token)
-        with guarding_viser(self.guard):
+        # Viser prints its own banner with an address that lacks the token: `serve` prints ours.
+        with guarding_viser(self.guard), contextlib.redirect_stdout(io.StringIO()):
             self.server = viser.ViserServer(host=host, port=port, label="ANTspin studio", verbose=verbose)
         self.host, self.port = host, self.server.get_port()
         self.guard.port = self.port
@@ -989,6 +988,9 @@ def serve(host: str = "127.0.0.1", port: int = 8080, capture: str | None = None,
         studio = Studio(host, port, method=method, data=data, work=work, token=token)
         print(f"ANTspin studio: {studio.url()}  (Ctrl-C to stop)", flush=True)
         print(f"  opens and saves only in: {studio.folders.describe()}", flush=True)
+        if not is_loopback(host):
+            print(f"  listening on {host}: reachable from other machines; requests need the token above",
+                  flush=True)
         if capture:
             studio.load_capture(capture)
         else:
