@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import signal
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -91,6 +93,7 @@ class SpinSession:
         self.stall_s = stall_s
         self.source = source or {}
         self._stop = threading.Event()
+        self._interrupted = threading.Event()  # Ctrl-C while recording (see ctrl_c_sets)
         self._t0 = math.nan
 
     def stop(self) -> None:
@@ -128,18 +131,21 @@ class SpinSession:
         total = 0
         writer = CaptureWriter(self.out, scene)
         first = self.scene.spins[0]
+        interrupted = threading.Event()
         try:
-            for k, spin in enumerate(self.scene.spins):
-                if k:
-                    due = scene.spins[0].t_start_s + spin.t_start_s - first.t_start_s
-                    self._wait_until(due)
-                    if self._stop.is_set():
+            with ctrl_c_sets(interrupted):
+                self._interrupted = interrupted
+                for k, spin in enumerate(self.scene.spins):
+                    if k:
+                        due = scene.spins[0].t_start_s + spin.t_start_s - first.t_start_s
+                        self._wait_until(due)
+                        if self._stop.is_set() or interrupted.is_set():
+                            break
+                    ended, n = self._run_spin(spin, writer, scene, on_batch, on_progress, say,
+                                              on_timeline if k == 0 else None)
+                    total += n
+                    if ended["how"] != "completed":
                         break
-                ended, n = self._run_spin(spin, writer, scene, on_batch, on_progress, say,
-                                          on_timeline if k == 0 else None)
-                total += n
-                if ended["how"] != "completed":
-                    break
         finally:
             writer.close()
             self._close_devices()
@@ -241,6 +247,9 @@ class SpinSession:
                 if self._stop.is_set():
                     how, message = "stopped", "stopped by the user"
                     break
+                if self._interrupted.is_set():
+                    how, message = "interrupted", "interrupted (Ctrl-C)"
+                    break
                 batch = self.reader.reads(self.poll_s)
                 for m in rotator.reports():
                     t = m.host_t_s - self._t0
@@ -300,6 +309,28 @@ class SpinSession:
         return Reads(t[order], np.zeros(t.size, dtype=np.int32), code[order].astype(np.int32),
                      cols[order, 0], np.mod(cols[order, 1], 2 * np.pi), cols[order, 2], cols[order, 3],
                      (antenna_id,), tuple(str(e) for e in epcs))
+
+
+@contextmanager
+def ctrl_c_sets(flag: threading.Event) -> Iterator[None]:
+    """While recording, a first Ctrl-C (SIGINT) sets ``flag`` instead of raising, so the
+    spin ends between two batches and the read count matches what is on disk; a second one
+    raises as usual. Only the main thread may set signal handlers: elsewhere (the studio's
+    spin thread) this does nothing and Stop is the way to end a spin."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame) -> None:
+        if flag.is_set():
+            raise KeyboardInterrupt
+        flag.set()
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _quietly(fn: Callable[[], None]) -> None:
