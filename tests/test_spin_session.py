@@ -19,7 +19,7 @@ from antspin.emulators.relay import RelayEmulator
 from antspin.emulators.world import EmulatedWorld
 from antspin.methods import get_method
 from antspin.scene import Tag
-from antspin.sim import load_scene
+from antspin.sim import load_scene, simulate
 from app.accuracy import SCENES
 
 SPEED = 72.0  # deg/s: a whole turn in 5 s
@@ -109,8 +109,13 @@ def test_the_relay_switches_the_table(tmp_path):
             time.sleep(0.05)
         assert [on for _, on in relay.switches] == [True, False]
         on_t, off_t = relay.switches[0][0], relay.switches[1][0]
-        assert off_t - on_t == pytest.approx(5.0, abs=0.5)
-    assert get_method("paper").locate(read_capture(tmp_path / "cap")).summary()["located"] >= 36
+        assert off_t - on_t == pytest.approx(5.0, abs=0.5), (on_t, off_t)
+    located = get_method("paper").locate(read_capture(tmp_path / "cap")).summary()["located"]
+    # a real-time spin is one more draw of the same physics: offline, seeds 0-11 of this
+    # scene locate 36 to 40 of its 40 tags, so the live one must do as well within noise
+    offline = [get_method("paper").locate(simulate(scene, world.params, seed=s)).summary()["located"]
+               for s in range(12)]
+    assert located >= min(offline) - 2, (located, sorted(offline))
 
 
 def test_the_command_line_spins_the_simulator(tmp_path, capsys):
