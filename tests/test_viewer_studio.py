@@ -8,13 +8,14 @@ import json
 import math
 import time
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import synthetic
 
 pytest.importorskip("viser")
+
+from viser_page import Page, until  # noqa: E402
 
 from antspin.capture import write_capture  # noqa: E402
 from antspin.scene import Shelf  # noqa: E402
@@ -42,16 +43,21 @@ def studio(capture_dir):
     st.stop()
 
 
-def _click(studio: Studio, node: str, epc: str) -> None:
-    """Fire the click callbacks Viser registered on a batched tag node, as a browser click would."""
-    handle = studio.server.scene.get_handle_by_name(node)
-    index = studio.picks[node].index(epc)
-    event = SimpleNamespace(client=None, client_id=0, event="click", target=handle, ray_origin=(0, 0, 0),
-                            ray_direction=(0, 0, 1), screen_pos=(0.5, 0.5), instance_index=index,
-                            modifier=None)
-    assert handle._impl.click_cb, f"{node} is not clickable"
-    for entry in handle._impl.click_cb:
-        entry.callback(event)
+@pytest.fixture()
+def page(studio):
+    """The studio's page, without a browser: GUI changes and clicks go over its WebSocket."""
+    before = len(studio.server.get_clients())
+    with Page(studio.port) as pg:
+        until(lambda: len(studio.server.get_clients()) > before, "the page to count as connected")
+        yield pg
+
+
+def _click(page: Page, studio: Studio, node: str, epc: str) -> None:
+    """A click on one tag of a batched tag node, as the browser sends it; then its callback ran."""
+    page.click(node, studio.picks[node].index(epc))
+    until(lambda: studio.selected == epc, f"the click on {epc} to select it")
+    with studio.lock:  # select() holds it until the panel is drawn
+        pass
 
 
 def test_listens_on_loopback_only(studio):
@@ -78,10 +84,10 @@ def test_capture_scene_graph(studio, capture_dir):
     assert "located" in studio.g_summary.content
 
 
-def test_click_a_tag_shows_its_trace(studio, capture_dir):
+def test_click_a_tag_shows_its_trace(studio, capture_dir, page):
     est = studio.load_capture(capture_dir)
     tag = est.tags[4]
-    _click(studio, "/tags/located", tag.epc)
+    _click(page, studio, "/tags/located", tag.epc)
     assert studio.selected == tag.epc
     assert tag.epc in studio.g_tag.content and "bearing" in studio.g_tag.content
     plot = studio.g_plot
@@ -99,28 +105,31 @@ def test_click_a_tag_shows_its_trace(studio, capture_dir):
     assert off == pytest.approx(0, abs=1e-6)
     # a reference tag is clickable too (its raw reads)
     ref = studio.scene.references[0]
-    _click(studio, "/tags/references", ref.epc)
+    _click(page, studio, "/tags/references", ref.epc)
     assert studio.selected == ref.epc and ref.epc in studio.g_tag.content
 
 
-def test_layers_toggle(studio, capture_dir):
+def test_layers_toggle(studio, capture_dir, page):
     studio.load_capture(capture_dir)
-    studio.g_layers["beam"].value = False
-    studio.set_layer("beam", False)
-    assert studio.server.scene.get_handle_by_name("/antennas/A/rotor/panel/beam").visible is False
-    studio.set_layer("truth", False)
-    assert studio.server.scene.get_handle_by_name("/tags/truth").visible is False
-    studio.set_layer("truth", True)
-    assert studio.server.scene.get_handle_by_name("/tags/truth").visible is True
+    node = studio.server.scene.get_handle_by_name
+    page.set("Beam", False)
+    until(lambda: node("/antennas/A/rotor/panel/beam").visible is False, "the beam to hide")
+    page.set("Truth", False)
+    until(lambda: node("/tags/truth").visible is False, "the truth labels to hide")
+    assert node("/antennas/A/rotor/panel/beam").visible is False and studio.layers["truth"] is False
+    page.set("Truth", True)
+    until(lambda: node("/tags/truth").visible is True, "the truth labels to show again")
 
 
-def test_method_choice_and_export(studio, capture_dir, tmp_path):
+def test_method_choice_and_export(studio, capture_dir, page):
     studio.load_capture(capture_dir)
-    studio.method = "wang"
-    est = studio.relocate()
-    assert est.method == "wang"
-    out = studio.export("est-wang.json", overwrite=True)  # a name alone goes to the work folder
-    assert out.parent == studio.folders.work.path
+    page.set("Method", "wang")
+    until(lambda: studio.estimates.method == "wang", "the capture located again by wang")
+    page.set("Save to", "est-wang.json")  # a name alone goes to the work folder
+    out = studio.folders.work.path / "est-wang.json"
+    out.unlink(missing_ok=True)
+    page.press("Save JSON")
+    until(out.exists, "Save JSON to write the file")
     doc = json.loads(out.read_text())
     assert doc["format"] == "antspin-estimates" and doc["method"] == "wang"
     assert len(doc["tags"]) == len(studio.scene.targets)
@@ -128,26 +137,26 @@ def test_method_choice_and_export(studio, capture_dir, tmp_path):
     assert csv[0].startswith("epc,x_m") and len(csv) == 1 + len(studio.scene.targets)
 
 
-def test_gizmos_move_a_reference_and_rerun(studio):
+def test_gizmos_move_a_reference_and_rerun(studio, page):
     est0 = studio.load_scene(SCENES / "paper-2d.json", seed=2)
-    studio.show_gizmos(True)
+    page.set("Move antennas & references", True)
+    until(lambda: studio.gizmos, "the gizmos to appear")
     names = sorted(studio.gizmos)
     assert any(n.startswith("antenna/") for n in names) and any(n.startswith("ref/") for n in names)
     ref = studio.scene.references[0]
-    gizmo = studio.gizmos[f"ref/{ref.epc}"]
     new = ref.position_m + [0.0, 0.0, -0.3]
-    gizmo.position = tuple(new)  # as a drag in the browser would, then its update callbacks
-    for cb in gizmo._impl_aux.update_cb:
-        cb(SimpleNamespace(client=None, client_id=None, target=gizmo, phase="end"))
-    assert studio.scene.tag(ref.epc).position_m == pytest.approx(new)
-    est1 = studio.rerun()
-    assert est1 is not est0
-    assert studio.capture.scene.tag(ref.epc).position_m == pytest.approx(new)
+    page.drag(f"/gizmos/ref/{ref.epc}", new)  # as a drag in the browser
+    until(lambda: np.allclose(studio.scene.tag(ref.epc).position_m, new), "the reference to move")
+    page.press("Re-run on the edited scene")
+    until(lambda: studio.estimates is not est0 and not studio.spinning
+          and np.allclose(studio.capture.scene.tag(ref.epc).position_m, new),
+          "the edited scene to be simulated again")
+    assert studio.estimates.summary()["located"] > 0
     a = studio.scene.antennas[0]
     studio.move_antenna(a.id, a.position_m + [0.1, 0.0, 0.0])
     assert tuple(studio.server.scene.get_handle_by_name(f"/antennas/{a.id}").position) == pytest.approx(
         tuple(a.position_m + [0.1, 0.0, 0.0]))
-    est2 = studio.rerun()
+    est2 = studio.run_again()
     assert est2.summary()["located"] > 0
 
 
