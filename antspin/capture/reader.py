@@ -1,0 +1,138 @@
+"""Reading captures and scene files: `read_capture`, `parse_capture`, `read_scene`,
+`parse_scene`. Everything is validated; anything wrong raises one `CaptureError` naming
+the file, line and field. The JSON is checked by `.jsondoc` and `.schema`, the CSV by
+`.csvtable`; this module puts them together and checks what spans files (every read
+inside a spin of its antenna, EPCs that capture.json does not list).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..reads import Reads
+from ..scene import Scene
+from .csvtable import _codes, _csv_table, _finite, _require
+from .jsondoc import _cut, _json_document, _show
+from .schema import scene_from_json
+from .types import MOTION_HEADER, READS_HEADER, VERSION, Capture, CaptureError
+
+
+def _parse_reads(file: Path, data: bytes, scene: Scene, warnings: list[str]) -> Reads:
+    numeric = ("t", "rssi_dbm", "phase_rad", "doppler_hz", "channel_mhz")
+    df = _csv_table(file, data, READS_HEADER, numeric, warnings)
+    extra = [c for c in df if c not in READS_HEADER]
+    if extra:
+        warnings.append(f"{file}: ignoring unknown columns {extra}")
+    antenna_ids = tuple(a.id for a in scene.antennas)
+    t = _require(file, df, "t", "time").astype(float)
+    rssi = _require(file, df, "rssi_dbm", "RSSI").astype(float)
+    antenna, antenna_table = _codes(file, df, "antenna", antenna_ids, "antenna id")
+    epc, epcs = _codes(file, df, "epc", None, "EPC", upper=True)
+    _finite(file, df, numeric)
+    phase = df["phase_rad"] % (2 * np.pi)
+    phase[phase == 2 * np.pi] = 0.0  # (-1e-20 % 2 pi rounds to 2 pi: [0, 2 pi) it is)
+    doppler, channel = df["doppler_hz"], df["channel_mhz"]
+
+    # Every read must fall inside a spin of the antenna it names.
+    inside = np.zeros(t.size, dtype=bool)
+    for s in scene.spins:
+        code = antenna_table.index(s.antenna) if s.antenna in antenna_table else -1
+        inside |= (antenna == code) & (t >= s.t_start_s) & (t <= s.t_end_s)
+    if not inside.all():
+        k = int(np.argmin(inside))
+        spans = [f"{s.id}: {s.t_start_s:g}-{s.t_end_s:g} s" for s in scene.spins
+                 if s.antenna == antenna_table[antenna[k]]] or ["none"]
+        raise CaptureError(file, f"t={t[k]:g} s is outside every spin of antenna "
+                           f"{_show(antenna_table[antenna[k]])} ({_cut(', '.join(spans))})",
+                           line=k + 2, field="t")
+
+    order = np.argsort(t, kind="stable")
+    if np.any(np.diff(t) < 0):
+        n = int(np.sum(np.diff(t) < 0))
+        warnings.append(f"{file}: {n} rows out of time order; sorted by t")
+    else:
+        order = slice(None)
+    return Reads(t[order], antenna[order], epc[order], rssi[order], phase[order], doppler[order],
+                 channel[order], antenna_table, epcs)
+
+
+def _parse_motion(file: Path, data: bytes, scene: Scene, warnings: list[str]
+                  ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    df = _csv_table(file, data, MOTION_HEADER, ("t", "azimuth_deg"), warnings)
+    t = _require(file, df, "t", "time").astype(float)
+    az = _require(file, df, "azimuth_deg", "azimuth").astype(float)
+    antenna, table = _codes(file, df, "antenna", tuple(a.id for a in scene.antennas), "antenna id")
+    _finite(file, df, ("t", "azimuth_deg"))
+    return {a: (t[antenna == k], np.radians(az[antenna == k])) for k, a in enumerate(table)}
+
+
+def _read_bytes(file: Path) -> bytes:
+    try:
+        return file.read_bytes()
+    except FileNotFoundError:
+        raise CaptureError(file, "file not found") from None
+    except OSError as e:  # a folder, no permission, ...
+        raise CaptureError(file, f"cannot read ({e.strerror or e})") from None
+
+
+def parse_scene(data: bytes | str, file: str | Path = "capture.json") -> Scene:
+    """A scene from the text of a ``capture.json``-shaped file; ``file`` names it in errors.
+
+    A scene file need not say ``"format"``; where it does, it must be ours.
+    """
+    file = Path(file)
+    doc, text = _json_document(file, data)
+    return scene_from_json(doc, file, text, require_format=isinstance(doc, dict) and "format" in doc)
+
+
+def read_scene(path: str | Path) -> Scene:
+    """A scene from a ``capture.json``-shaped file (reads, if any, are not loaded)."""
+    file = Path(path)
+    if file.is_dir():
+        file = file / "capture.json"
+    return parse_scene(_read_bytes(file), file)
+
+
+def parse_capture(capture_json: bytes | str, reads_csv: bytes | None,
+                  motion_csv: bytes | None = None, folder: str | Path = ".") -> Capture:
+    """A capture from the contents of its files (``None``: the file is absent).
+
+    What `read_capture` does once it has read the files; ``folder`` names them in errors.
+    """
+    folder = Path(folder)
+    warnings: list[str] = []
+    file = folder / "capture.json"
+    doc, text = _json_document(file, capture_json)
+    scene = scene_from_json(doc, file, text)
+    if isinstance(doc.get("version"), int) and doc["version"] > VERSION:
+        warnings.append(f"{file}: version {doc['version']} is newer than {VERSION}; reading what "
+                        "this version knows")
+    if reads_csv is None:
+        raise CaptureError(folder / "reads.csv", "file not found (every capture needs reads.csv)")
+    reads = _parse_reads(folder / "reads.csv", bytes(reads_csv), scene, warnings)
+    known = {t.epc for t in scene.tags}
+    stray = sorted(set(reads.epcs) - known)
+    if stray:
+        warnings.append(f"{folder / 'reads.csv'}: {len(stray)} EPCs not in capture.json tags "
+                        f"ignored ({', '.join(stray[:3])}{', ...' if len(stray) > 3 else ''})")
+    motion = ({} if motion_csv is None
+              else _parse_motion(folder / "motion.csv", bytes(motion_csv), scene, warnings))
+    return Capture(scene=scene, reads=reads, motion=motion, path=folder, warnings=warnings)
+
+
+def read_capture(path: str | Path) -> Capture:
+    """Load and validate a capture folder; raises `CaptureError` on any bad field."""
+    folder = Path(path)
+    if not folder.is_dir():
+        raise CaptureError(folder, "not a capture folder (expected capture.json and reads.csv)")
+    file = folder / "capture.json"
+    if not file.exists():
+        inside = sorted(p.name for p in folder.iterdir() if (p / "capture.json").is_file())
+        hint = f"; captures in this folder: {', '.join(inside)}" if inside else ""
+        raise CaptureError(file, f"file not found: {folder} is not a capture folder{hint}")
+    capture_json = _read_bytes(file)
+    reads, motion = folder / "reads.csv", folder / "motion.csv"
+    return parse_capture(capture_json, _read_bytes(reads) if reads.exists() else None,
+                         _read_bytes(motion) if motion.exists() else None, folder)
