@@ -14,7 +14,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .rotation import wrap_pi
 from .scene import Plane
 
 UP = np.array([0.0, 0.0, 1.0])
@@ -210,4 +209,4 @@ def z_on_loop(x_m: float, loop_radius_m: float, branch: str = "below") -> tuple[
 
 __all__ = ["PairFrame", "PlaneFix", "eq18_x", "height_from_distance", "horizontal",
            "intersect_bearings", "locate_on_plane", "plane_frame", "position_2d",
-           "relative_incident_angle", "sphere_loop", "wrap_pi", "z_on_loop"]
+           "relative_incident_angle", "sphere_loop", "z_on_loop"]

@@ -4,15 +4,29 @@ Log-distance path loss (Eq. 1): PL(d) = PL(d0) + 10 n lg(d/d0) + X_sigma. With t
 reader's transmit power fixed, PL(a) - PL(b) = RSSI(b) - RSSI(a), so only RSSI
 differences enter and PL(d0), X_sigma and n cancel (Eq. 12–13).
 
-Where a spin lacks two usable references, `antspin.methods.paper.range_from_references`
-falls back on Eq. 1 itself: `fit_log_distance` fits n to every reference peak of the
-capture, and `distance_from_anchors` ranges against the references that were read.
-Monostatic backscatter in free space gives n = 4 in these RSSI terms (n = 2 each way).
+`distance_from_pair` is the whole two-reference step with its guards, as every method
+that ranges by path loss uses it (through `antspin.methods.steps.range_from_references`).
+Where a spin lacks two usable references, that ladder falls back on Eq. 1 itself:
+`fit_log_distance` fits n to every reference peak of the capture, and
+`distance_from_anchors` ranges against the references that were read. Monostatic
+backscatter in free space gives n = 4 in these RSSI terms (n = 2 each way).
 """
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import numpy as np
+
+#: Free-space exponent of monostatic backscatter in RSSI terms: n = 2 each way.
+FREE_SPACE_EXPONENT = 4.0
+#: Exponents Eq. 1 can have in RSSI terms (twice the one-way exponent): measured one-way
+#: exponents run from 1.6-1.8 in line of sight in buildings to 4-6 obstructed (Rappaport,
+#: Wireless Communications, 2nd ed., Table 4.2), so 3.2-12 here; the range is kept loose
+#: below. Outside it the pair's RSSI does not fall with distance as a path loss does
+#: (multipath on one reference, a detuned tag) and Eq. 14 extrapolates nonsense.
+EXPONENT_RANGE = (2.0, 12.0)
 
 
 def alpha_ratio(rssi_tag_dbm, rssi_r1_dbm, rssi_r2_dbm):
@@ -56,3 +70,36 @@ def distance_from_anchors(rssi_tag_dbm: float, rssi_anchor_dbm, d_anchor_m, n: f
     antenna: P0 = mean(RSSI_r + 10 n lg d_r), d = 10^((P0 - RSSI) / 10 n)."""
     p0 = float(np.mean(np.asarray(rssi_anchor_dbm) + 10.0 * n * np.log10(np.asarray(d_anchor_m))))
     return float(10 ** ((p0 - rssi_tag_dbm) / (10.0 * n)))
+
+
+@dataclass(frozen=True)
+class PairRange:
+    """What `distance_from_pair` found: Eq. 12's exponent and Eq. 14's distance where they
+    were computed, and ``failure``, the flag saying why the pair gives no distance (None:
+    ``eq14_m`` is the distance)."""
+
+    exponent: float | None
+    eq14_m: float | None
+    failure: str | None = None
+
+    @property
+    def distance_m(self) -> float | None:
+        return self.eq14_m if self.failure is None else None
+
+
+def distance_from_pair(rssi_tag_dbm: float, rssi_r1_dbm: float, rssi_r2_dbm: float, d_r1_m: float,
+                       d_r2_m: float, max_distance_m: float) -> PairRange:
+    """Eq. 11-14 on one reference pair, guarded where the equations break:
+
+    - ``reference_degenerate``: equal peaks or equal distances make Eq. 13's denominator or
+      lg(d_r1 / d_r2) zero, so alpha and n are undefined;
+    - ``reference_inconsistent``: n of Eq. 12 outside `EXPONENT_RANGE`, not a path loss;
+    - ``distance_implausible``: Eq. 14 is exponential in alpha, so nearly equal peaks give
+      any distance; none beyond ``max_distance_m`` (or not positive) is kept."""
+    if abs(rssi_r1_dbm - rssi_r2_dbm) < 1e-9 or abs(math.log(d_r1_m / d_r2_m)) < 1e-6:
+        return PairRange(None, None, "reference_degenerate")
+    n = float(path_loss_exponent(rssi_r1_dbm, rssi_r2_dbm, d_r1_m, d_r2_m))
+    if not EXPONENT_RANGE[0] <= n <= EXPONENT_RANGE[1]:
+        return PairRange(n, None, "reference_inconsistent")
+    d_m = float(distance_from_references(rssi_tag_dbm, rssi_r1_dbm, rssi_r2_dbm, d_r1_m, d_r2_m))
+    return PairRange(n, d_m, None if 0 < d_m <= max_distance_m else "distance_implausible")

@@ -9,12 +9,13 @@ import math
 import numpy as np
 
 from antspin.capture import Capture
+from antspin.pattern import cos_exponent
 from antspin.reads import Reads
 from antspin.scene import Antenna, Plane, Scene, Spin, Tag
 
 C = 299_792_458.0
 HPBW_DEG = 70.0
-Q = math.log(0.5) / math.log(math.cos(math.radians(HPBW_DEG / 2)))  # one-way cos^q
+Q = cos_exponent(math.radians(HPBW_DEG))  # one-way cos^q
 
 
 def ideal_reads(scene: Scene, rate_hz: float = 20.0, p0_dbm: float = -30.0, n: float = 4.0,

@@ -50,14 +50,15 @@ from scipy.special import stdtrit
 
 from .. import geometry as geo
 from ..capture import Capture
-from ..estimate import Estimates, SpinEstimate, TagEstimate
+from ..estimate import SpinEstimate, TagEstimate
 from ..reads import Reads
 from ..rotation import wrap_pi
-from ..scene import Antenna, Plane, Tag
-from .base import Method, PeakOptions, SpinView, new_estimate, raise_peak_flags, spin_views
-from .paper import (
+from ..scene import Antenna, Plane, Scene, Tag
+from .base import Method, MethodOptions, SpinView
+from .steps import (
     ReferenceBook,
-    _Peak,
+    SpinPeak,
+    raise_peak_flags,
     range_from_references,
     reference_distance,
     spin_peaks,
@@ -188,23 +189,55 @@ class ReferenceCalibration:
 
 
 @dataclass(frozen=True)
-class MultichannelOptions(PeakOptions):
-    """``peaks``, ``branch``: as `PeakOptions`. ``min_channels``:
+class MultichannelOptions(MethodOptions):
+    """``peaks``, ``branch``: as `MethodOptions`. ``min_channels``:
     common carriers needed for a phase range. ``max_distance_m``: as for `paper`."""
 
     min_channels: int = 5
     max_distance_m: float = 20.0
 
 
-class MultichannelMethod(Method):
+@dataclass
+class MultichannelState:
+    """What `MultichannelMethod.prepare` computes once per capture, by spin id: §5.2 on
+    every tag (then by EPC), the Eq. 9 offset (median, its standard error; NaN: no
+    reference peak) and the per-carrier phasors (filled as tags are ranged); the
+    reference peaks for the path-loss fallback (`ReferenceBook`), the calibration on the
+    references, and the reads and scene they come from."""
+
+    peaks: dict[str, dict[str, SpinPeak]]
+    corrections: dict[str, tuple[float, float]]
+    phasors: dict[str, dict[str, dict[float, complex]]]
+    book: ReferenceBook
+    calibration: ReferenceCalibration
+    reads: Reads
+    scene: Scene
+    references: list[Tag]
+
+
+class MultichannelMethod(Method[MultichannelState]):
     name = "multichannel"
     summary = "ours: ANTspin bearing (all references) + phase slope across the hopping channels"
     reference = "this project; multi-frequency phase ranging after Zhou & Griffin, IEEE AWPL 2012"
     Options = MultichannelOptions
+    options: MultichannelOptions
 
-    # -------------------------------------------------------------------- per spin
+    # -------------------------------------------------------------------- per capture
 
-    def _spin_correction(self, view: SpinView, peaks: dict[str, _Peak], refs: list[Tag]
+    def prepare(self, capture: Capture, views: dict[str, SpinView]) -> MultichannelState:
+        """§5.2 on every tag of every spin, each spin's Eq. 9 offset, the reference book and
+        the calibration on the references (`MultichannelState`)."""
+        scene = capture.scene
+        references = scene.references
+        peaks = {sid: spin_peaks(v, capture, self.options.peaks) for sid, v in views.items()}
+        corrections = {sid: self._spin_correction(v, peaks[sid], references) for sid, v in views.items()}
+        phasors: dict[str, dict[str, dict[float, complex]]] = {sid: {} for sid in views}
+        book = ReferenceBook.build(views, peaks, references)
+        calibration = self._calibrate(views, peaks, references, capture, phasors)
+        return MultichannelState(peaks, corrections, phasors, book, calibration, capture.reads, scene,
+                                 references)
+
+    def _spin_correction(self, view: SpinView, peaks: dict[str, SpinPeak], refs: list[Tag]
                          ) -> tuple[float, float]:
         """Eq. 9 offset from every reference peak of the spin: median and its spread (s)."""
         offsets = [theoretical_peak_time(view.rotation, view.antenna, r, peaks[r.epc].t_s) - peaks[r.epc].t_s
@@ -214,7 +247,7 @@ class MultichannelMethod(Method):
         spread = float(np.std(offsets) / math.sqrt(len(offsets))) if len(offsets) > 1 else 0.0
         return float(np.median(offsets)), spread
 
-    def _calibrate(self, views: dict[str, SpinView], peaks: dict[str, dict[str, _Peak]],
+    def _calibrate(self, views: dict[str, SpinView], peaks: dict[str, dict[str, SpinPeak]],
                    references: list[Tag], capture: Capture, phasors: dict[str, dict]
                    ) -> ReferenceCalibration:
         """Locate every reference as a target, against the capture's other references."""
@@ -250,7 +283,7 @@ class MultichannelMethod(Method):
                                     len(b_res), len(r_res))
 
     @staticmethod
-    def _phasors(reads: Reads, view: SpinView, epc: str, peak: _Peak,
+    def _phasors(reads: Reads, view: SpinView, epc: str, peak: SpinPeak,
                  cache: dict[str, dict[float, complex]]) -> dict[float, complex]:
         """Per-carrier phasors of a tag's reads in one spin, once per tag and spin: those of
         its main lobe within ``PHASE_LOBE_DEG`` of the peak when the antenna turns on its
@@ -270,18 +303,20 @@ class MultichannelMethod(Method):
             cache[epc] = channel_phasors(reads.phase_rad[kept], reads.channel_mhz[kept])
         return cache[epc]
 
-    def _observe(self, tag: TagEstimate, target: Tag, view: SpinView, peaks: dict[str, _Peak],
-                 correction: tuple[float, float], capture: Capture,
-                 phasors: dict[str, dict[float, complex]], serving: list[Tag], book: ReferenceBook,
-                 calibration: ReferenceCalibration) -> None:
-        mine = peaks.get(target.epc)
-        if mine is None:
-            return
+    # -------------------------------------------------------------------- per spin
+
+    def observe(self, tag: TagEstimate, target: Tag, view: SpinView, state: MultichannelState
+                ) -> SpinEstimate:
+        """Bearing (§5.2 peak, Eq. 9 offset of every reference) and phase-slope range of one
+        target in one spin, each with its standard deviation; path loss where no phase
+        range is plausible."""
+        sid = view.spin.id
+        peaks, phasors, calibration = state.peaks[sid], state.phasors[sid], state.calibration
+        mine = peaks[target.epc]
         est, spin = mine.est, view.spin
-        tag.spins[spin.id] = est
         if not raise_peak_flags(tag, est):
-            return
-        offset_s, offset_se_s = correction
+            return est
+        offset_s, offset_se_s = state.corrections[sid]
         if math.isnan(offset_se_s):
             tag.flag("no_time_correction", f"spin {spin.id}: no reference peak")
             offset_se_s = 0.0
@@ -291,11 +326,12 @@ class MultichannelMethod(Method):
         var_t = vertex_time_variance(est.fit) + offset_se_s**2
         bearing_sd = math.hypot(rate * math.sqrt(var_t), calibration.bearing_sd_rad)
         est.details.update(time_correction_s=offset_s, bearing_sd_deg=math.degrees(bearing_sd))
+        serving = state.scene.references_for(target, state.references)
         refs = [r for r in serving if r.epc in peaks and peaks[r.epc].t_s is not None]
-        mine_ph = self._phasors(capture.reads, view, target.epc, mine, phasors)
+        mine_ph = self._phasors(state.reads, view, target.epc, mine, phasors)
         ranges = []
         for r in refs:
-            got = phase_slope_range(mine_ph, self._phasors(capture.reads, view, r.epc, peaks[r.epc], phasors),
+            got = phase_slope_range(mine_ph, self._phasors(state.reads, view, r.epc, peaks[r.epc], phasors),
                                     reference_distance(view.antenna, r), self.options.min_channels)
             if got is not None and 0 < got[0] <= self.options.max_distance_m:
                 ranges.append(got)
@@ -309,22 +345,23 @@ class MultichannelMethod(Method):
         else:
             tag.flag("phase_unavailable", f"spin {spin.id}: {len(mine_ph)} carriers with phase, no "
                      f"plausible phase range against {len(refs)} reference(s); ranged by path loss")
-            got = range_from_references(est.peak_rssi_dbm, spin.id, serving, book,
+            got = range_from_references(est.peak_rssi_dbm, spin.id, serving, state.book,
                                         self.options.max_distance_m, plane=target.plane)
             for flag, reason in got.notes:
                 tag.flag(flag, reason)
             if got.failure is not None:
                 tag.flag(*got.failure)
-                return
+                return est
             distance = got.distance_m
             # 3 dB of RSSI error (per-tag spread, multipath) is ~19 % of the distance at n = 4
             sd = 0.19 * distance
             est.details.update(ranging="path-loss", **got.details)
         if not 0 < distance <= self.options.max_distance_m:
             tag.flag("distance_implausible", f"spin {spin.id}: {distance:.3g} m")
-            return
+            return est
         est.distance_m = distance
         est.details["distance_sd_m"] = sd
+        return est
 
     # -------------------------------------------------------------------- geometry
 
@@ -354,6 +391,8 @@ class MultichannelMethod(Method):
         return fix.position_m, jac @ np.diag([sb * sb, sd * sd]) @ jac.T
 
     def locate_2d(self, tag: TagEstimate, plane: Plane, views: dict[str, SpinView]) -> None:
+        """Eq. 15 (generalised) per spin with its covariance (`_plane_fix`); several spins
+        combined by inverse-covariance weighting."""
         fixes = [self._plane_fix(tag, e, views[sid].antenna, plane) for sid, e in tag.spins.items()
                  if e.bearing_rad is not None and e.distance_m is not None]
         fixes = [f for f in fixes if f is not None]
@@ -382,7 +421,7 @@ class MultichannelMethod(Method):
             for ant, e in obs:
                 sb, sd = self._sd(e)
                 v = p - ant.phase_centre_m(e.bearing_rad)
-                out.append(float(geo.wrap_pi(math.atan2(v[1], v[0]) - e.bearing_rad)) / sb)
+                out.append(float(wrap_pi(math.atan2(v[1], v[0]) - e.bearing_rad)) / sb)
                 out.append((float(np.linalg.norm(v)) - e.distance_m) / sd)
             return np.array(out)
 
@@ -417,25 +456,3 @@ class MultichannelMethod(Method):
             tag.covariance_m2 = np.linalg.inv(sol.jac.T @ sol.jac) * birge
         except np.linalg.LinAlgError:
             tag.covariance_m2 = None
-
-    # -------------------------------------------------------------------- all tags
-
-    def estimate(self, capture: Capture) -> Estimates:
-        scene = capture.scene
-        views = {v.spin.id: v for v in spin_views(capture)}
-        peaks = {sid: spin_peaks(v, capture, self.options.peaks) for sid, v in views.items()}
-        corrections = {sid: self._spin_correction(v, peaks[sid], scene.references)
-                       for sid, v in views.items()}
-        phasors: dict[str, dict] = {sid: {} for sid in views}
-        tags, references = [], scene.references
-        book = ReferenceBook.build(views, peaks, references)
-        calibration = self._calibrate(views, peaks, references, capture, phasors)
-        for target in scene.targets:
-            tag = new_estimate(target)
-            serving = scene.references_for(target, references)
-            for sid, view in views.items():
-                self._observe(tag, target, view, peaks[sid], corrections[sid], capture, phasors[sid],
-                              serving, book, calibration)
-            self.place(tag, target, capture, views)
-            tags.append(tag)
-        return Estimates(self.name, tags, [], self.options_dict())

@@ -1,16 +1,16 @@
 """ANTspin: Shen, Zhang, Pang, Xu, Li, Xue, "ANTspin: Efficient Absolute Localization
 Method of RFID Tags via Spinning Antenna", Sensors 19(10):2194, 2019.
 
-Per tag and spin: §5.2 peak (`antspin.peaks.fit_peak`, Eq. 5–7); rotation angle Eq. 8
-corrected by the reference tags, Eq. 9 (`corrected_peak_time`); distance from two
-references, Eq. 11–14 (`antspin.pathloss`); then 2-D, Eq. 15 (`locate_2d`) for tags on a
-known plane, or 3-D from two antenna positions by one of §5.6's three ideas
-(`locate_3d`): ``aoa`` (1), ``sphere`` (2) or ``eq18`` (3, Eq. 16–18, the paper's default).
+Per tag and spin (`PaperMethod.observe`): §5.2 peak (`antspin.peaks.fit_peak`, Eq. 5–7);
+rotation angle Eq. 8 corrected by the reference tags, Eq. 9 (`corrected_peak_time`);
+distance from two references, Eq. 11–14 (`steps.range_from_references`). Then 2-D,
+Eq. 15 (`Method.locate_2d`) for tags on a known plane, or 3-D from two antenna positions
+by one of §5.6's three ideas (`PaperMethod.locate_3d`): ``aoa`` (1), ``sphere`` (2) or
+``eq18`` (3, Eq. 16–18, the paper's default).
 """
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass
 
@@ -18,24 +18,17 @@ import numpy as np
 
 from .. import geometry as geo
 from ..capture import Capture
-from ..estimate import Estimates, SpinEstimate, TagEstimate
-from ..pathloss import (
-    distance_from_anchors,
-    distance_from_references,
-    fit_log_distance,
-    path_loss_exponent,
-)
-from ..peaks import PeakParams, fit_peak
-from ..rotation import Rotation, wrap_pi
-from ..scene import Antenna, Plane, Tag
-from .base import (
-    Method,
-    PeakOptions,
-    SpinView,
-    fix_on_plane,
-    new_estimate,
+from ..estimate import SpinEstimate, TagEstimate
+from ..scene import Plane, Scene, Tag
+from .base import Method, MethodOptions, SpinView
+from .steps import (
+    ReferenceBook,
+    SpinPeak,
     raise_peak_flags,
-    spin_views,
+    range_from_references,
+    reference_distance,
+    spin_peaks,
+    theoretical_peak_time,
 )
 
 
@@ -54,47 +47,15 @@ def corrected_rotation_angle(t_tag_s: float, t_start_s: float, t_end_s: float, t
     return sweep_rad * ((t_tag_s - t_start_s) + (t_r1_s - t_r2_s)) / (t_end_s - t_start_s)
 
 
-def theoretical_peak_time(rotation: Rotation, antenna: Antenna, ref: Tag, observed_t_s: float
-                          ) -> float:
-    """T_R1 of Eq. 9: when the boresight points from the spin axis at the reference.
-
-    Of the times the antenna faces it, the one nearest the observed peak T_R2 (a 360-degree
-    spin faces every direction once; the reference's peak may sit across its start)."""
-    d = ref.position_m - antenna.position_m
-    azimuth = math.atan2(d[1], d[0])
-    observed = float(rotation.progress_rad(observed_t_s))
-    target = observed + float(wrap_pi(rotation.progress_of_azimuth(azimuth) - observed))
-    return float(rotation.time_at_progress(target))
-
-
 def corrected_peak_time(t_tag_s: float, offsets_s: list[float]) -> float:
     """Eq. 9 in time: T_Tag + (T_R1 - T_R2), the offset averaged over the references
     ("with two references use both"). Its rotation angle (Eq. 8 of this time) is Eq. 9."""
     return t_tag_s + (float(np.mean(offsets_s)) if offsets_s else 0.0)
 
 
-def reference_distance(antenna: Antenna, ref: Tag) -> float:
-    """d_r of Eq. 11: from the antenna's phase centre (when facing the reference) to it."""
-    d = ref.position_m - antenna.position_m
-    centre = antenna.phase_centre_m(math.atan2(d[1], d[0]))
-    return float(np.linalg.norm(ref.position_m - centre))
-
-
-def choose_reference_pair(candidates: list[tuple[Tag, float]]) -> tuple[int, int] | None:
-    """Which two references to use: the pair farthest apart in log distance from the
-    antenna (§6.4.4: diagonal corners, "the difference of data between the two reference
-    tags is the largest", give the smallest error). Candidates are (tag, distance)."""
-    best, best_spread = None, 0.0
-    for i, j in itertools.combinations(range(len(candidates)), 2):
-        spread = abs(math.log(candidates[i][1] / candidates[j][1]))
-        if spread > best_spread:
-            best, best_spread = (i, j), spread
-    return best
-
-
 @dataclass(frozen=True)
-class PaperOptions(PeakOptions):
-    """``peaks``, ``branch``: as `PeakOptions`. ``correct_time``: apply Eq. 9. ``variant_3d``: §5.6
+class PaperOptions(MethodOptions):
+    """``peaks``, ``branch``: as `MethodOptions`. ``correct_time``: apply Eq. 9. ``variant_3d``: §5.6
     idea 'aoa' (1), 'sphere' (2) or 'eq18' (3). ``references``: EPCs the references are
     chosen from (default: all that serve the tag), e.g. to force one pair.
     ``max_distance_m``: Eq. 14 is exponential in alpha, so references with nearly equal
@@ -117,203 +78,52 @@ class PaperOptions(PeakOptions):
 
 
 @dataclass
-class _Peak:
-    """A tag's peak in one spin, before geometry."""
+class PaperState:
+    """What `PaperMethod.prepare` computes once per capture: §5.2 on every tag of every
+    spin (by spin id, then EPC), the reference peaks (`ReferenceBook`), and the scene
+    with its references, to find those serving each target."""
 
-    est: SpinEstimate
-    t_s: float | None  # observed T_Tag (None: no peak)
+    peaks: dict[str, dict[str, SpinPeak]]
+    book: ReferenceBook
+    scene: Scene
+    references: list[Tag]
 
-
-def spin_peaks(view: SpinView, capture: Capture, params: PeakParams) -> dict[str, _Peak]:
-    """§5.2 (`antspin.peaks.fit_peak`) on every tag read in one spin, by EPC."""
-    reads, out = capture.reads, {}
-    for epc, idx in view.reads.items():
-        fit = fit_peak(reads.t_s[idx], reads.rssi_dbm[idx], view.spin, params)
-        est = SpinEstimate(spin=view.spin.id, peak_t_s=fit.peak_t_s, peak_rssi_dbm=fit.peak_rssi_dbm,
-                           fit=fit)
-        if fit.flag:
-            est.flags.append(fit.flag)
-            est.details["reason"] = fit.reason
-        for flag, reason in fit.notes:
-            est.flags.append(flag)
-            est.details[flag] = reason
-        out[epc] = _Peak(est, fit.peak_t_s)
-    return out
+    def serving(self, target: Tag) -> list[Tag]:
+        """The references of ``target``'s array (`antspin.scene.Scene.references_for`)."""
+        return self.scene.references_for(target, self.references)
 
 
-#: Free-space exponent of monostatic backscatter in RSSI terms: n = 2 each way.
-FREE_SPACE_EXPONENT = 4.0
-#: Exponents Eq. 1 can have in RSSI terms (twice the one-way exponent): measured one-way
-#: exponents run from 1.6-1.8 in line of sight in buildings to 4-6 obstructed (Rappaport,
-#: Wireless Communications, 2nd ed., Table 4.2), so 3.2-12 here; the range is kept loose
-#: below. Outside it the pair's RSSI does not fall with distance as a path loss does
-#: (multipath on one reference, a detuned tag) and Eq. 14 extrapolates nonsense.
-EXPONENT_RANGE = (2.0, 12.0)
-
-
-@dataclass(frozen=True)
-class RefPeak:
-    """A reference tag's peak in one spin: what Eq. 9 and Eq. 11–14 need of it."""
-
-    tag: Tag
-    spin: str
-    antenna: str
-    t_s: float
-    rssi_dbm: float
-    distance_m: float
-
-
-@dataclass
-class ReferenceBook:
-    """Every usable reference peak of a capture by spin, and Eq. 1's exponent fitted to all
-    of them (`antspin.pathloss.fit_log_distance`; None when not identifiable)."""
-
-    by_spin: dict[str, list[RefPeak]]
-    exponent: float | None
-
-    @classmethod
-    def build(cls, views: dict[str, SpinView], peaks: dict[str, dict[str, _Peak]],
-              references: list[Tag], allowed: tuple[str, ...] | None = None) -> ReferenceBook:
-        by_spin = {sid: [RefPeak(r, sid, v.antenna.id, peaks[sid][r.epc].t_s,
-                                 peaks[sid][r.epc].est.peak_rssi_dbm, reference_distance(v.antenna, r))
-                         for r in references
-                         if r.epc in peaks[sid] and peaks[sid][r.epc].t_s is not None
-                         and (allowed is None or r.epc in allowed)]
-                   for sid, v in views.items()}
-        every = [p for ps in by_spin.values() for p in ps]
-        n = fit_log_distance([p.rssi_dbm for p in every], [p.distance_m for p in every],
-                             [p.antenna for p in every])
-        return cls(by_spin, n if n is not None and EXPONENT_RANGE[0] <= n <= EXPONENT_RANGE[1] else None)
-
-    def of_antenna(self, spin_id: str) -> list[RefPeak]:
-        """The spin's reference peaks, then those of the antenna's other spins (one per tag)."""
-        mine = list(self.by_spin.get(spin_id, []))
-        antenna = next((p.antenna for ps in self.by_spin.values() for p in ps if p.spin == spin_id), None)
-        seen = {p.tag.epc for p in mine}
-        for sid, ps in self.by_spin.items():
-            for p in ps:
-                if sid != spin_id and p.antenna == antenna and p.tag.epc not in seen:
-                    mine.append(p)
-                    seen.add(p.tag.epc)
-        return mine
-
-
-@dataclass
-class Ranging:
-    """A distance from references, or None with the flag saying why; ``notes`` are the
-    fallbacks used (flag, reason)."""
-
-    distance_m: float | None
-    details: dict
-    notes: list[tuple[str, str]]
-    failure: tuple[str, str] | None = None
-
-
-def _eq14(rssi_dbm: float, pool: list[RefPeak], max_distance_m: float
-          ) -> tuple[float | None, dict, tuple[str, str] | None]:
-    """Eq. 11–14 on the pair of ``pool`` farthest apart in log distance (§6.4.4)."""
-    pair = choose_reference_pair([(p.tag, p.distance_m) for p in pool])
-    if pair is None:
-        return None, {}, ("reference_missing", f"{len(pool)} usable reference peak(s)")
-    r1, r2 = pool[pair[0]], pool[pair[1]]
-    if abs(r1.rssi_dbm - r2.rssi_dbm) < 1e-9 or abs(math.log(r1.distance_m / r2.distance_m)) < 1e-6:
-        return None, {}, ("reference_degenerate", f"references {r1.tag.epc}, {r2.tag.epc} give equal "
-                          f"peaks ({r1.rssi_dbm:.2f} dBm) or distances ({r1.distance_m:.3f} m)")
-    n = float(path_loss_exponent(r1.rssi_dbm, r2.rssi_dbm, r1.distance_m, r2.distance_m))
-    details = dict(references=[r1.tag.epc, r2.tag.epc], path_loss_exponent=n)
-    if not EXPONENT_RANGE[0] <= n <= EXPONENT_RANGE[1]:
-        return None, details, ("reference_inconsistent", f"references {r1.tag.epc} ({r1.rssi_dbm:.1f} dBm, "
-                               f"{r1.distance_m:.2f} m) and {r2.tag.epc} ({r2.rssi_dbm:.1f} dBm, "
-                               f"{r2.distance_m:.2f} m) give a path-loss exponent n = {n:.2f}")
-    distance = float(distance_from_references(rssi_dbm, r1.rssi_dbm, r2.rssi_dbm, r1.distance_m,
-                                              r2.distance_m))
-    if not 0 < distance <= max_distance_m:
-        return None, details, ("distance_implausible", f"Eq. 14 gives {distance:.3g} m from references "
-                               f"{r1.tag.epc} ({r1.rssi_dbm:.1f} dBm, {r1.distance_m:.2f} m) and "
-                               f"{r2.tag.epc} ({r2.rssi_dbm:.1f} dBm, {r2.distance_m:.2f} m)")
-    return distance, details, None
-
-
-def _where(p: RefPeak, spin_id: str, plane: str | None) -> str:
-    parts = []
-    if p.tag.plane != plane:
-        parts.append(f"plane {p.tag.plane}" if p.tag.plane else "no plane")
-    if p.spin != spin_id:
-        parts.append(f"spin {p.spin}")
-    return f"{p.tag.epc}" + (f" ({', '.join(parts)})" if parts else "")
-
-
-def range_from_references(rssi_dbm: float, spin_id: str, serving: list[Tag], book: ReferenceBook,
-                          max_distance_m: float, fallback: bool = True, plane: str | None = None
-                          ) -> Ranging:
-    """A target's distance in one spin from reference peaks, in the order:
-
-    1. the paper (Eq. 11–14) with two of the spin's references that serve the target;
-    2. Eq. 11–14 with the antenna's other references: other planes' in this spin, then
-       those of its other spins (same position, same link budget) - ``reference_substituted``;
-    3. Eq. 1 with the exponent fitted to every reference peak of the capture and P0 from
-       the antenna's references (`distance_from_anchors`) - ``pathloss_fitted``;
-    4. Eq. 1 with the free-space exponent n = 4 (2 each way) and one reference -
-       ``pathloss_free_space``.
-
-    Each fallback is noted with the reason the step before failed."""
-    wanted = {r.epc for r in serving}
-    own = [p for p in book.by_spin.get(spin_id, []) if p.tag.epc in wanted]
-    distance, details, failure = _eq14(rssi_dbm, own, max_distance_m)
-    if distance is not None or not fallback:
-        return Ranging(distance, details, [], failure and (failure[0], f"spin {spin_id}: {failure[1]}"
-                                                          f" among {sorted(wanted)}"))
-    why = f"spin {spin_id}: {failure[1]} among the tag's own references {sorted(wanted)}"
-    pool = book.of_antenna(spin_id)
-    if len(pool) > len(own):
-        d2, det2, fail2 = _eq14(rssi_dbm, pool, max_distance_m)
-        if d2 is not None:
-            used = " and ".join(_where(p, spin_id, plane) for p in pool if p.tag.epc in det2["references"])
-            return Ranging(d2, det2, [("reference_substituted", f"{why}; used {used}")])
-        why += f"; the antenna's other references: {fail2[1]}"
-    if not pool:
-        return Ranging(None, {}, [], ("reference_missing", f"{why}; no reference of this antenna "
-                                                           "was read"))
-    n, flag = book.exponent, "pathloss_fitted"
-    if n is None:
-        n, flag = FREE_SPACE_EXPONENT, "pathloss_free_space"
-    d = distance_from_anchors(rssi_dbm, [p.rssi_dbm for p in pool], [p.distance_m for p in pool], n)
-    anchors = ", ".join(_where(p, spin_id, plane) for p in pool)
-    if not 0 < d <= max_distance_m:
-        return Ranging(None, {}, [], ("distance_implausible", f"{why}; Eq. 1 with n = {n:.2f} gives "
-                                                              f"{d:.3g} m"))
-    source = ("fitted to every reference peak of the capture" if flag == "pathloss_fitted"
-              else "free space (no two references at distinct distances to fit it)")
-    return Ranging(d, dict(references=[p.tag.epc for p in pool], path_loss_exponent=n),
-                   [(flag, f"{why}; Eq. 1 with n = {n:.2f} ({source}), P0 from {anchors}")])
-
-
-class PaperMethod(Method):
+class PaperMethod(Method[PaperState]):
     name = "paper"
     summary = "Shen et al. 2019 (ANTspin): RSSI peak + reference path loss; 3-D by Eq. 16-18"
     reference = "Shen et al., Sensors 19(10):2194, 2019"
     Options = PaperOptions
+    options: PaperOptions
+    reports_references = True
 
     # -------------------------------------------------------------------- per spin
 
-    def _peaks(self, view: SpinView, capture: Capture) -> dict[str, _Peak]:
-        return spin_peaks(view, capture, self.options.peaks)
+    def prepare(self, capture: Capture, views: dict[str, SpinView]) -> PaperState:
+        """§5.2 on every tag of every spin (`spin_peaks`) and the reference peaks Eq. 9 and
+        Eq. 11–14 use (`ReferenceBook`)."""
+        peaks = {sid: spin_peaks(v, capture, self.options.peaks) for sid, v in views.items()}
+        scene = capture.scene
+        references = scene.references
+        return PaperState(peaks, ReferenceBook.build(views, peaks, references, self.options.references),
+                          scene, references)
 
-    def _observe(self, tag: TagEstimate, target: Tag, view: SpinView, peaks: dict[str, _Peak],
-                 book: ReferenceBook, serving: list[Tag]) -> SpinEstimate | None:
+    def observe(self, tag: TagEstimate, target: Tag, view: SpinView, state: PaperState) -> SpinEstimate:
         """Bearing (Eq. 8–9) and distance (Eq. 11–14) of one target in one spin."""
-        mine = peaks.get(target.epc)
-        if mine is None:
-            return None
+        mine = state.peaks[view.spin.id][target.epc]
         est, spin = mine.est, view.spin
-        tag.spins[spin.id] = est
         if not raise_peak_flags(tag, est):
-            return None
+            return est
+        serving = state.serving(target)
         t_tag = mine.t_s
         if self.options.correct_time:
-            t_tag = self._correct_time(tag, est, view, book, serving)
+            t_tag = self._correct_time(tag, est, view, state.book, serving)
         est.bearing_rad = float(view.rotation.azimuth_rad(t_tag))
-        got = range_from_references(est.peak_rssi_dbm, spin.id, serving, book,
+        got = range_from_references(est.peak_rssi_dbm, spin.id, serving, state.book,
                                     self.options.max_distance_m, self.options.fallback, target.plane)
         est.details.update(got.details)
         for flag, reason in got.notes:
@@ -321,6 +131,15 @@ class PaperMethod(Method):
         if got.failure is not None:
             tag.flag(*got.failure)
         est.distance_m = got.distance_m
+        return est
+
+    def observe_reference(self, ref: Tag, view: SpinView, state: PaperState) -> SpinEstimate:
+        """A reference's own peak, its bearing uncorrected (Eq. 8) and its known distance
+        (d_r), for the viewers."""
+        est = state.peaks[view.spin.id][ref.epc].est
+        if est.peak_t_s is not None:
+            est.bearing_rad = float(view.rotation.azimuth_rad(est.peak_t_s))
+            est.distance_m = reference_distance(view.antenna, ref)
         return est
 
     @staticmethod
@@ -340,15 +159,7 @@ class PaperMethod(Method):
         return corrected_peak_time(est.peak_t_s, offsets)
 
     # -------------------------------------------------------------------- geometry
-
-    def locate_2d(self, tag: TagEstimate, plane: Plane, views: dict[str, SpinView]) -> None:
-        """Eq. 15 (generalised) from every spin with a bearing and a distance; mean."""
-        fixes = [fix_on_plane(tag, est, views[sid].antenna, plane, self.options.branch)
-                 for sid, est in tag.spins.items()
-                 if est.bearing_rad is not None and est.distance_m is not None]
-        fixes = [f for f in fixes if f is not None]
-        if fixes:
-            tag.position_m = np.mean(fixes, axis=0)
+    # 2-D: Eq. 15 per spin, their mean (`Method.locate_2d`)
 
     def locate_3d(self, tag: TagEstimate, views: dict[str, SpinView]) -> None:
         """§5.6 from the two antenna positions that saw the tag best (highest peak)."""
@@ -407,34 +218,6 @@ class PaperMethod(Method):
                      f"radius {r_loop:.3f} m; z set to the antenna height")
         tag.position_m = frame.to_world(x, y_loop, dz)
 
-    # -------------------------------------------------------------------- all tags
-
-    def estimate(self, capture: Capture) -> Estimates:
-        scene = capture.scene
-        views = {v.spin.id: v for v in spin_views(capture)}
-        peaks = {sid: self._peaks(v, capture) for sid, v in views.items()}
-        tags, references = [], scene.references
-        book = ReferenceBook.build(views, peaks, references, self.options.references)
-        for target in scene.targets:
-            tag = new_estimate(target)
-            serving = scene.references_for(target, references)
-            for sid, view in views.items():
-                self._observe(tag, target, view, peaks[sid], book, serving)
-            self.place(tag, target, capture, views)
-            tags.append(tag)
-        references = []
-        for ref in scene.references:
-            est = new_estimate(ref)
-            for sid, view in views.items():
-                if ref.epc in peaks[sid]:
-                    p = peaks[sid][ref.epc].est
-                    if p.peak_t_s is not None:
-                        p.bearing_rad = float(view.rotation.azimuth_rad(p.peak_t_s))
-                        p.distance_m = reference_distance(view.antenna, ref)
-                    est.spins[sid] = p
-            references.append(est)
-        return Estimates(self.name, tags, references, self.options_dict())
-
 
 class PaperAoA3D(PaperMethod):
     name = "paper-3d-aoa"
@@ -452,6 +235,5 @@ class PaperSphere3D(PaperMethod):
         super().__init__(**{"variant_3d": "sphere", **options})
 
 
-__all__ = ["PaperAoA3D", "PaperMethod", "PaperOptions", "PaperSphere3D", "choose_reference_pair",
-           "corrected_peak_time", "corrected_rotation_angle", "reference_distance",
-           "rotation_angle", "theoretical_peak_time"]
+__all__ = ["PaperAoA3D", "PaperMethod", "PaperOptions", "PaperSphere3D", "PaperState", "corrected_peak_time",
+           "corrected_rotation_angle", "rotation_angle"]

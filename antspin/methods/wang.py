@@ -5,9 +5,10 @@ Bearing (§II): the interrogation zone's entry and exit angles give theta_e =
 (theta_in + theta_out)/2 (`zone_bearing`); the direction of maximum RSS within
 theta_e ± 15 deg refines it to theta_max (`max_rss_bearing`). Range (§III-C/D): the phase
 difference of two carrier frequencies, Eq. 10–13 (`dual_frequency_range`), read while
-the antenna faces the tag. Position: bearing + range in the antenna's horizontal plane
-(the paper's reader and tags share one height), or on the tag's plane when it has one.
-The method uses no reference tags, so it applies no Eq. 9 time correction.
+the antenna faces the tag. Both in `WangMethod.observe`. Position (§IV): bearing + range
+in the antenna's horizontal plane (`WangMethod.locate_3d`: the paper's reader and tags
+share one height), or on the tag's plane when it has one (`Method.locate_2d`, Eq. 15 of
+Shen). The method uses no reference tags, so it applies no Eq. 9 time correction.
 """
 
 from __future__ import annotations
@@ -19,10 +20,11 @@ import numpy as np
 
 from .. import geometry as geo
 from ..capture import Capture
-from ..estimate import Estimates, SpinEstimate, TagEstimate
+from ..estimate import SpinEstimate, TagEstimate
 from ..peaks import block_gap_s, main_block, unwrap_full_turn
 from ..reads import Reads
-from .base import Method, PeakOptions, SpinView, fix_on_plane, new_estimate, spin_views
+from ..scene import Tag
+from .base import Method, MethodOptions, SpinView
 
 SPEED_OF_LIGHT_M_S = 299_792_458.0
 
@@ -79,8 +81,8 @@ def choose_frequency_pair(channels_mhz: np.ndarray, max_range_m: float
 
 
 @dataclass(frozen=True)
-class WangOptions(PeakOptions):
-    """``peaks``, ``branch``: as `PeakOptions` (``peaks`` decides how the zone's reads are
+class WangOptions(MethodOptions):
+    """``peaks``, ``branch``: as `MethodOptions` (``peaks`` decides how the zone's reads are
     kept together). ``zone_half_width_deg``: the ±15 deg search around theta_e (§II).
     ``facing_deg``: reads within this of theta_max count as 'facing the tag' for the phase.
     ``max_range_m``: the unambiguous range the frequency pair must cover (6 m, the stable
@@ -91,11 +93,32 @@ class WangOptions(PeakOptions):
     max_range_m: float = 6.0
 
 
-class WangMethod(Method):
+class WangMethod(Method[Reads]):
     name = "wang"
     summary = "Wang et al.: interrogation-zone + max-RSS bearing, dual-frequency phase range"
     reference = "Wang, Wang, Guan, An Indoor Localization System Based On Backscatter RFID Tag"
     Options = WangOptions
+    options: WangOptions
+
+    def prepare(self, capture: Capture, views: dict[str, SpinView]) -> Reads:
+        return capture.reads  # the steps work on each tag's own reads; nothing to share
+
+    def observe(self, tag: TagEstimate, target: Tag, view: SpinView, state: Reads) -> SpinEstimate:
+        """§II bearing, then §III-C/D range, of one target in one spin."""
+        est = SpinEstimate(spin=view.spin.id)
+        zone = self.bearing(tag, est, view, state, view.reads[target.epc])
+        if zone is not None:
+            est.distance_m = self.range(tag, est, state, zone[0], zone[2])
+        return est
+
+    def locate_3d(self, tag: TagEstimate, views: dict[str, SpinView]) -> None:
+        """§IV, Wang's own case: the tag at the antenna's height, along the bearing at the
+        range; the mean over the spins that gave both."""
+        fixes = [views[sid].antenna.phase_centre_m(e.bearing_rad)
+                 + e.distance_m * geo.horizontal(e.bearing_rad)
+                 for sid, e in tag.spins.items() if e.bearing_rad is not None and e.distance_m is not None]
+        if fixes:
+            tag.position_m = np.mean(fixes, axis=0)
 
     def bearing(self, tag: TagEstimate, est: SpinEstimate, view: SpinView, reads: Reads,
                 idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
@@ -155,33 +178,3 @@ class WangMethod(Method):
         ph0, ph1 = circular_mean(phase[chan == f0]), circular_mean(phase[chan == f1])
         est.details.update(f0_mhz=f0, f1_mhz=f1, phase0_rad=ph0, phase1_rad=ph1)
         return dual_frequency_range(ph0, ph1, f0 * 1e6, f1 * 1e6)
-
-    def estimate(self, capture: Capture) -> Estimates:
-        o, reads, scene = self.options, capture.reads, capture.scene
-        views = list(spin_views(capture))
-        tags = []
-        for target in scene.targets:
-            tag = new_estimate(target)
-            fixes = []
-            for view in views:
-                if target.epc not in view.reads:
-                    continue
-                est = tag.spins[view.spin.id] = SpinEstimate(spin=view.spin.id)
-                zone = self.bearing(tag, est, view, reads, view.reads[target.epc])
-                if zone is None:
-                    continue
-                est.distance_m = self.range(tag, est, reads, zone[0], zone[2])
-                if est.distance_m is None:
-                    continue
-                if target.plane is not None:
-                    fixes.append(fix_on_plane(tag, est, view.antenna, scene.plane(target.plane), o.branch))
-                else:  # Wang's own case: the tag at the antenna's height
-                    origin = view.antenna.phase_centre_m(est.bearing_rad)
-                    fixes.append(origin + est.distance_m * geo.horizontal(est.bearing_rad))
-            fixes = [f for f in fixes if f is not None]
-            if not tag.spins:
-                tag.flag("not_read", "no reads in any spin")
-            if fixes:
-                tag.position_m = np.mean(fixes, axis=0)
-            tags.append(tag)
-        return Estimates(self.name, tags, [], self.options_dict())

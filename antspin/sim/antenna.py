@@ -29,21 +29,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..pattern import cos_exponent
 from ..scene import Antenna
 from .params import SimParams
-
-
-def cos_exponent(hpbw_rad: float) -> float:
-    """q such that cos(HPBW/2)^q = 1/2 (one-way, power)."""
-    if not 0 < hpbw_rad < math.pi:
-        raise ValueError(f"beamwidth must be in (0, 180) degrees, got {math.degrees(hpbw_rad)}")
-    return math.log(0.5) / math.log(math.cos(hpbw_rad / 2))
 
 
 def one_way_hpbw_rad(two_way_hpbw_rad: float) -> float:
     """The one-way half-power width of the cos^q lobe whose two-way (squared) pattern is
     half power at +-two_way/2: the same q puts cos^q at 1/sqrt(2) there."""
-    q = 0.5 * math.log(0.5) / math.log(math.cos(two_way_hpbw_rad / 2))
+    q = 0.5 * cos_exponent(two_way_hpbw_rad)
     return 2 * math.acos(0.5 ** (1 / q))
 
 

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from ..pattern import cos_exponent
 from ..scene import Scene
 from .antenna import one_way_hpbw_rad
 from .params import SimParams
@@ -86,7 +87,7 @@ def _log_uniform(rng: np.random.Generator, r: tuple[float, float]) -> float:
 
 def _two_way_deg(one_way_deg: float) -> float:
     """Two-way half-power width of a cos^q lobe of one-way width ``one_way_deg``."""
-    q = math.log(0.5) / math.log(math.cos(math.radians(one_way_deg) / 2))
+    q = cos_exponent(math.radians(one_way_deg))
     return 2 * math.degrees(math.acos(0.5 ** (0.5 / q)))
 
 
