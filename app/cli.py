@@ -4,7 +4,7 @@
     antspin simulate SCENE --seed N --out CAPTURE [--set NAME=VALUE ...]
     antspin view CAPTURE|SCENE [--save F.rrd | --serve | --connect]    (app/viewer)
     antspin studio [--port N]                                         (app/viewer)
-    antspin bench [throughput|viewer|accuracy|stress|all]
+    antspin bench [throughput|viewer|accuracy|stress|all]             (app/bench)
     antspin spin --reader ADDR --rotator ADDR --scene SCENE --out CAPTURE   (app/spin.py)
     antspin emulate llrp|iot|m100 [grbl|pelco|relay] --scene SCENE           (app/spin.py)
     antspin methods

@@ -8,7 +8,7 @@ import synthetic as S
 
 from antspin.methods import get_method
 from antspin.sim import load_scene
-from app.accuracy import (
+from app.bench.accuracy import (
     SCENES,
     Errors,
     stats,
@@ -65,7 +65,7 @@ def test_errors_bookkeeping():
 
 
 def test_lobe_read_counts_targets_the_beam_faced():
-    from app.stress import lobe_read
+    from app.bench.stress import lobe_read
 
     cap = S.capture(S.scene_2d())  # ideal spins: every target read across its lobe
     assert lobe_read(cap) == {t.epc for t in cap.scene.targets}
@@ -77,7 +77,7 @@ def test_lobe_read_counts_targets_the_beam_faced():
 def test_stress_one_randomised_world_per_scene():
     # the bar on every scene with references: >= 98 % of the targets whose lobe
     # was read are located, by the paper's method and by ours, and nothing crashes
-    from app.stress import run_stress, stress_markdown
+    from app.bench.stress import run_stress, stress_markdown
 
     result = run_stress(1, methods=["paper", "multichannel"], nominal_too=False)
     for (scene, method), per in result.items():

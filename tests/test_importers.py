@@ -10,7 +10,7 @@ import pytest
 from antspin.capture import CaptureError
 from antspin.importers import hop_table, read_itemtest, read_sllurp_csv
 from antspin.sim import load_scene
-from app.accuracy import SCENES
+from app.bench import SCENES
 
 HEADER = ("// 02/07/2024 11.22.52\n"
           "// ReaderName=SpeedwayR-11-22-33, AntennaIDs=1, InventoryMode=DualTarget, ModeIndex=1002, "

@@ -106,7 +106,7 @@ def test_a_weaker_second_lobe_leaves_the_paper_step_alone():
 
 def test_rescues_change_nothing_where_the_paper_step_succeeds_on_simulated_spins():
     from antspin.sim import load_scene, simulate
-    from app.accuracy import SCENES
+    from app.bench import SCENES
 
     scene, params = load_scene(SCENES / "paper-2d.json")
     cap = simulate(scene, params, seed=3)

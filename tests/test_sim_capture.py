@@ -201,7 +201,7 @@ def test_bad_inputs_fail_clearly():
 
 def test_thousand_tags_one_spin_reads_most_tags():
     """The scene `make bench` times (``antspin bench throughput``); here only what it yields."""
-    from app.bench import one_spin_scene
+    from app.bench.captures import one_spin_scene
 
     scene = one_spin_scene(1000)
     cap = simulate(scene, SimParams(), seed=1)

@@ -29,7 +29,7 @@ from antspin.emulators.relay import RelayEmulator
 from antspin.emulators.world import EmulatedWorld
 from antspin.methods import get_method
 from antspin.sim import load_scene, simulate
-from app.accuracy import SCENES
+from app.bench import SCENES
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEED = 72.0  # deg/s: a turn in 5 s
@@ -104,42 +104,44 @@ def test_a_whole_spin_locates_as_well_as_the_offline_simulation(tmp_path, reader
         assert cap.scene.source["reader"].startswith("Impinj")
 
 
-def _cut(result, cap, words: str) -> None:
+def _cut(result, cap, words: str, fault_after_s: float) -> None:
     """The spin ended early: said so in the result and in capture.json, cut where it
-    stopped, every read until then kept."""
+    stopped (after the fault, which came ``fault_after_s`` into the turn, and before the
+    planned end), every read until then kept."""
     assert result.ended["how"] in ("fault", "interrupted"), result.ended
     assert words in result.ended["message"], result.ended["message"]
     spin = cap.scene.spins[0]
     assert spin.extra["end"] == result.ended
-    assert 0.8 < spin.duration_s < 4.9, (spin.duration_s, result.ended)  # not the planned 5 s
+    planned_s = fast_scene()[0].spins[0].duration_s
+    assert 0.8 * fault_after_s < spin.duration_s < planned_s, (spin.duration_s, result.ended)
     assert len(cap.reads) == result.reads > 50, (len(cap.reads), result.reads, result.ended)
     assert cap.reads.t_s.max() > spin.t_start_s + 0.8, (cap.reads.t_s.max(), spin.t_start_s)
 
 
 def test_the_reader_link_lost_mid_spin(tmp_path):
     result, cap = spin_with(tmp_path, "cut", fault=lambda r, _: r.unplug())
-    _cut(result, cap, "127.0.0.1")
+    _cut(result, cap, "127.0.0.1", 2.0)
 
 
 def test_the_serial_reader_unplugged_mid_spin(tmp_path):
     result, cap = spin_with(tmp_path, "cut", reader="m100", fault=lambda r, _: r.unplug(), fault_after_s=1.0)
-    _cut(result, cap, "M100")
+    _cut(result, cap, "M100", 1.0)
 
 
 def test_a_grbl_alarm_mid_spin(tmp_path):
     result, cap = spin_with(tmp_path, "cut", rotator="grbl", fault=lambda _, g: g.alarm(1), fault_after_s=1.0)
-    _cut(result, cap, "ALARM:1")
+    _cut(result, cap, "ALARM:1", 1.0)
 
 
 def test_the_table_stalling_mid_spin(tmp_path):
     result, cap = spin_with(tmp_path, "cut", rotator="grbl", fault=lambda _, g: g.stall(), fault_after_s=1.0)
-    _cut(result, cap, "not turning")
+    _cut(result, cap, "not turning", 1.0)
 
 
 def test_ctrl_c_mid_spin(tmp_path):
     result, cap = spin_with(tmp_path, "cut", interrupt=True, fault_after_s=1.0)
     assert result.ended["how"] == "interrupted", result.ended
-    _cut(result, cap, "Ctrl-C")
+    _cut(result, cap, "Ctrl-C", 1.0)
 
 
 KILL_SPEED = 180.0  # deg/s: the killed spins need reads, not accuracy

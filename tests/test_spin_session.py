@@ -20,7 +20,7 @@ from antspin.emulators.world import EmulatedWorld
 from antspin.methods import get_method
 from antspin.scene import Tag
 from antspin.sim import load_scene, simulate
-from app.accuracy import SCENES
+from app.bench import SCENES
 
 SPEED = 72.0  # deg/s: a whole turn in 5 s
 
@@ -80,15 +80,26 @@ def test_a_reference_not_read_stops_the_spin_before_it_starts(tmp_path):
 def test_stop_cuts_the_spin_and_says_so(tmp_path):
     scene, params = fast_scene()
     s, world = session(tmp_path, scene, params)
-    timer = threading.Timer(1.0, s.stop)
-    timer.start()
+
+    def stop_once_turning():  # a stop half a second into the turn, however long set-up took
+        end = time.monotonic() + 60.0
+        while world.motions["A"].turns == 0 and time.monotonic() < end:
+            time.sleep(0.01)
+        time.sleep(0.5)
+        s.stop()
+
+    stopper = threading.Thread(target=stop_once_turning, daemon=True)
+    stopper.start()
     result = s.run()
-    timer.cancel()
+    stopper.join()
     assert result.ended["how"] == "stopped" and result.ended["message"] == "stopped by the user"
     cap = read_capture(tmp_path / "cap")
     spin = cap.scene.spins[0]
     assert spin.extra["end"]["how"] == "stopped"
-    assert spin.duration_s < 4.0 and math.degrees(spin.sweep_rad) == pytest.approx(SPEED * spin.duration_s)
+    # cut short of the planned turn, and its sweep is what was turned until then
+    assert spin.duration_s < scene.spins[0].duration_s
+    assert math.degrees(spin.sweep_rad) == pytest.approx(SPEED * spin.duration_s)
+    assert math.degrees(spin.sweep_rad) < 360.0
     assert len(cap.reads) and cap.reads.t_s.max() <= spin.t_end_s
     assert not world.motions["A"].turning(world.now_s())  # the table was switched off
 

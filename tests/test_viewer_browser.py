@@ -38,12 +38,7 @@ def studio(tmp_path_factory):
 
 def test_studio_renders_the_scene_in_chromium(studio):
     with browser.page(1280, 760) as pg:
-        errors = []
-        pg.on("pageerror", lambda e: errors.append(str(e)))
-        pg.goto(studio.url(), wait_until="domcontentloaded")
-        pg.add_style_tag(content=browser.HIDE_NOTICES)
-        pg.wait_for_selector("canvas", timeout=30_000)
-        pg.get_by_text("ANTspin studio").first.wait_for(timeout=30_000)
+        errors = browser.open_studio(pg, studio.url())
         canvas = pg.locator("canvas").first
         deadline, wood, colours = time.monotonic() + 45, 0.0, 0
         while time.monotonic() < deadline:
@@ -79,11 +74,7 @@ _field, _choose, _summary_says = browser.field, browser.choose, browser.wait_for
 def test_a_demo_by_clicks_open_spin_switch_method_export(demo):
     """The demo flow as a visitor clicks it: no click undoes another, none shows an error."""
     with browser.page(1400, 860) as pg:
-        errors = []
-        pg.on("pageerror", lambda e: errors.append(str(e)))
-        pg.goto(demo.url(), wait_until="domcontentloaded")
-        pg.add_style_tag(content=browser.HIDE_NOTICES)
-        pg.get_by_text("ANTspin studio").first.wait_for(timeout=30_000)
+        errors = browser.open_studio(pg, demo.url())
         # 1. a sample from the Open list loads at once; Open path afterwards opens the same
         _choose(pg, "Open", "captures/paper-2d-sample")
         _summary_says(demo, "located")

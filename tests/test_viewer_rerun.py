@@ -162,7 +162,7 @@ def test_located_tags_values_and_reveal(rrd_2d, capture_2d, estimates_2d):
     for t in located[::5]:
         assert np.min(np.linalg.norm(final - t.position_m, axis=1)) < 1e-5
     colours = _temporal_rows(ch["/world/tags/located"], "Points3D:colors")[-1][1]
-    good = rv._rgba32(model.QUALITY["good"][0])
+    good = rv.rgba32(model.QUALITY["good"][0])
     assert sum(c == good for c in colours) == sum(model.quality(t) == "good" for t in located)
     rays = _temporal_rows(ch["/world/rays/A1"], "LineStrips3D:strips")[-1][1]
     with_bearing = sum(s.bearing_rad is not None for t in estimates_2d.tags + estimates_2d.references
@@ -179,7 +179,7 @@ def test_traces_of_a_tag(rrd_2d, capture_2d, estimates_2d):
     assert len(reads) == est.fit.t_s.size
     # the kept reads are coloured apart from the others
     colours = [c[0] for _, c in _temporal_rows(ch[f"{base}/reads"], "SeriesPoints:colors")]
-    kept = rv._rgba32(model.TRACE["kept"])
+    kept = rv.rgba32(model.TRACE["kept"])
     assert sum(c == kept for c in colours) == int(est.fit.kept.sum())
     fit = _temporal_rows(ch[f"{base}/fit"], "Scalars:scalars")
     assert len(fit) == int(est.fit.kept.sum()) and all(len(v) == 2 for _, v in fit)  # denoised + parabola
@@ -215,12 +215,12 @@ def test_wang_zone_and_theta_max(tmp_path, capture_2d):
     base = f"/traces/{tag.epc}/A1"
     assert f"{base}/zone" in ch
     marks = _temporal_rows(ch[f"{base}/peak"], "SeriesPoints:colors")
-    assert rv._rgba32(model.TRACE["theta_max"]) in [c[0] for _, c in marks]
+    assert rv.rgba32(model.TRACE["theta_max"]) in [c[0] for _, c in marks]
 
 
 def test_logging_the_throughput_capture_keeps_every_tag_and_read(tmp_path):
     """The 1,000-tag capture `make bench` times (``antspin bench viewer``): one trace per tag."""
-    from app.bench import throughput_capture
+    from app.bench.captures import throughput_capture
 
     cap = throughput_capture()
     est = get_method("paper").locate(cap)

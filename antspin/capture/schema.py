@@ -154,9 +154,10 @@ def scene_from_json(doc: Any, file: str | Path = "capture.json", text: str | Non
     if doc.get("room") is not None:  # an ANTspin addition: the room as a box, floor at min z
         r = f.get(doc, (), "room", "obj")
         lo, hi = f.get(r, ("room",), "min", "vec3"), f.get(r, ("room",), "max", "vec3")
-        if not np.all(hi > lo):
+        # compared as written (to the micrometre), so that a room read is a room that writes back
+        if not np.all(np.array(_vec(hi)) > np.array(_vec(lo))):
             f.fail(("room", "max"), f"every coordinate of max ({_show(_vec(hi))}) must exceed min's "
-                   f"({_show(_vec(lo))})")
+                   f"({_show(_vec(lo))}) by at least 1 µm")
         room = Room(min_m=lo, max_m=hi, extra=_extra(r, _ROOM_KEYS))
 
     source = doc.get("source") if isinstance(doc.get("source"), dict) else {}

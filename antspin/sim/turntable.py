@@ -47,11 +47,6 @@ class TrueRotation:
         """True boresight azimuth (not wrapped)."""
         return self.spin.start_azimuth_rad + self.spin.direction * self.progress_rad(t_s)
 
-    def angular_velocity_rad_s(self, t_s: np.ndarray | float) -> np.ndarray:
-        moving = np.asarray(t_s, dtype=float) - self.spin.t_start_s - self.latency_s
-        turning = (moving > 0) & (moving * self.rate_rad_s < self.spin.sweep_rad)
-        return np.where(turning, self.spin.direction * self.rate_rad_s, 0.0)
-
     def motion_reports(self, params: SimParams) -> tuple[np.ndarray, np.ndarray]:
         """Encoder reports (t, azimuth in radians wrapped to [0, 2 pi)) over the spin."""
         if params.motion_report_hz <= 0:

@@ -3,7 +3,8 @@
     antspin bench accuracy [--seeds N] [--out reports/]     (part of `make bench`)
 
 Writes ``reports/accuracy.md`` (our figures beside the papers') and PNG plots: error CDFs
-like Shen Fig. 16–17 and the sweeps of Fig. 18–20 and §6.4.5.
+like Shen Fig. 16–17 and the sweeps of Fig. 18–20 and §6.4.5; its randomised section
+(`stress`) also writes ``reports/stress.md``.
 """
 
 from __future__ import annotations
@@ -25,9 +26,7 @@ from antspin.rotation import wrap_pi
 from antspin.scene import Scene, Spin, Tag
 from antspin.sim import SimParams, load_scene, simulate
 
-ROOT = Path(__file__).resolve().parent.parent
-SCENES = ROOT / "assets" / "scenes"
-REPORTS = ROOT / "reports"
+from . import REPORTS, SCENES
 
 #: What the papers report (None: not reported). Bearing errors of Shen are given as
 #: "0.0674" without a unit; radians (3.9 deg) is the only reading consistent with Fig. 16a.

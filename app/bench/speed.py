@@ -1,18 +1,14 @@
-"""Benchmarks: ``make bench`` (``antspin bench [throughput|viewer|accuracy|all]``).
+"""Speed: ``antspin bench throughput`` (``reports/bench-throughput.md``).
 
-Throughput: write, load and locate a 1,000-tag x 500-read capture (reads/s per method) and
-simulate 1,000 tags in one spin, kept in ``reports/bench-throughput.md``. Viewer: Rerun
-logging time of that capture and the live read-to-log latency, ``reports/bench-viewer.md``.
-Every time is also given as a ratio ("x floor") against a floor measured in the same run on
-the same data (e.g. ``pandas.read_csv`` of the same reads.csv), so a slower machine moves
-the seconds but hardly the ratios. The tests time nothing; this is where speed is measured.
-Accuracy: `app.accuracy`, kept in ``reports/accuracy.md``.
-The README quotes throughput and viewer with the machine they were measured on.
+Write, load and locate the 1,000-tag x 500-read `captures.throughput_capture` (reads/s
+per method), and simulate the 1,000 tags of `captures.one_spin_scene` in one spin. Each
+time is also a ratio to a floor timed in turn with it on the same reads (`csv_floor`:
+``pandas.read_csv`` of the same reads.csv), so a slower machine moves the seconds but
+hardly the ratios.
 """
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import platform
@@ -24,63 +20,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from antspin.capture import Capture, read_capture, write_capture
+from antspin.capture import read_capture, write_capture
 from antspin.methods import METHODS, get_method
-from antspin.reads import Reads
-from antspin.scene import Antenna, Plane, Scene, Spin, Tag
 
-REPORTS = Path(__file__).resolve().parent.parent / "reports"
-
-
-def throughput_capture(n_tags: int = 1000, reads_per_tag: int = 500, seed: int = 0) -> Capture:
-    """A large capture for timing only: tags on two shelf faces, each read ``reads_per_tag``
-    times across its lobe (cos^q pattern, 1 dB noise, 0.5 dB steps, 50 hopping channels).
-    Its accuracy means nothing; the physics lives in ``antspin.sim``."""
-    rng = np.random.default_rng(seed)
-    planes = [Plane("front", np.array([0, 0.75, 0]), np.array([0, -1.0, 0])),
-              Plane("back", np.array([0, -0.75, 0]), np.array([0, 1.0, 0]))]
-    tags = []
-    for k, (plane, y) in enumerate((("front", 0.75), ("back", -0.75))):
-        tags += [Tag(f"AA{2 * k:022X}", "reference", np.array([-0.7, y, 1.0]), plane),
-                 Tag(f"AA{2 * k + 1:022X}", "reference", np.array([0.7, y, 0.1]), plane)]
-    for i in range(n_tags):
-        plane, y = planes[i % 2].id, (0.75 if i % 2 == 0 else -0.75)
-        tags.append(Tag(f"E2{i:022X}", "target",
-                        np.array([rng.uniform(-0.7, 0.7), y, rng.uniform(0.1, 0.9)]), plane))
-    antenna = Antenna("A", np.array([0.0, 0.0, 1.3]))
-    spin = Spin("A1", "A", 0.0, 120.0, 0.0, 2 * math.pi)
-    scene = Scene([antenna], [spin], tags, planes)
-
-    q = math.log(0.5) / math.log(math.cos(math.radians(35)))
-    pos = np.array([t.position_m for t in tags]) - antenna.position_m
-    az = np.arctan2(pos[:, 1], pos[:, 0])
-    d = np.linalg.norm(pos, axis=1)
-    off = rng.uniform(-math.radians(60), math.radians(60), (len(tags), reads_per_tag))
-    t = ((az[:, None] + off) % (2 * math.pi)) / spin.rate_rad_s
-    rssi = (-25 - 40 * np.log10(d)[:, None] + 20 * q * np.log10(np.cos(off))
-            + rng.normal(0, 1.0, off.shape))
-    chan = 902.75 + 0.5 * rng.integers(0, 50, off.shape)
-    phase = (4 * math.pi * chan * 1e6 * d[:, None] / 299_792_458.0) % (2 * math.pi)
-    order = np.argsort(t.ravel(), kind="stable")
-    epc = np.repeat(np.arange(len(tags), dtype=np.int32), reads_per_tag)
-    reads = Reads(t.ravel()[order], np.zeros(order.size, dtype=np.int32), epc[order],
-                  (np.round(rssi * 2) / 2).ravel()[order], phase.ravel()[order],
-                  np.full(order.size, np.nan), chan.ravel()[order], ("A",),
-                  tuple(tg.epc for tg in tags))
-    return Capture(scene, reads)
-
-
-def one_spin_scene(n_tags: int = 1000, seed: int = 0) -> Scene:
-    """``n_tags`` targets scattered 0.5-4 m around one antenna that turns once in 120 s: the
-    simulator's throughput scene (its reads come from ``antspin.sim.simulate``)."""
-    rng = np.random.default_rng(seed)
-    r, a = rng.uniform(0.5, 4.0, n_tags), rng.uniform(0, 2 * np.pi, n_tags)
-    z = rng.uniform(0.1, 2.0, n_tags)
-    tags = [Tag(epc=f"E2{k:022X}", role="target",
-                position_m=np.array([r[k] * np.cos(a[k]), r[k] * np.sin(a[k]), z[k]]))
-            for k in range(n_tags)]
-    return Scene(antennas=[Antenna("A", np.array([0.0, 0.0, 1.3]))],
-                 spins=[Spin("A1", "A", 1.0, 121.0, 0.0, 2 * np.pi, 1)], tags=tags)
+from .captures import one_spin_scene, throughput_capture
 
 
 def csv_floor(folder: Path, repeat: int = 3) -> float:
@@ -171,53 +114,3 @@ def bench_simulate(repeat: int = 3) -> str:
         "(the simulator also runs every tag's link on its MAC grid, multipath and the Gen2 inventory, "
         "so the ratio is large by design: watch it change, not its size).",
     ])
-
-
-def run(what: str = "all", repeat: int = 3, seeds: int = 10, sweep_seeds: int = 5,
-        out: Path = REPORTS) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    if what in ("throughput", "all"):
-        text = bench_throughput(repeat)
-        print(text)
-        (out / "bench-throughput.md").write_text(text + "\n", encoding="utf-8")
-        print(f"\nwritten to {out / 'bench-throughput.md'}\n")
-    if what in ("viewer", "all"):
-        from .viewer.live import bench_live
-        from .viewer.rerun_view import bench_rerun
-
-        text = bench_rerun() + "\n\n" + bench_live(seconds=70.0, speed=2.0)
-        print(text)
-        (out / "bench-viewer.md").write_text(text + "\n", encoding="utf-8")
-        print(f"\nwritten to {out / 'bench-viewer.md'}\n")
-    if what in ("accuracy", "all"):
-        from .accuracy import bench_accuracy
-
-        print(bench_accuracy(seeds, sweep_seeds, out))
-        print(f"written to {out / 'accuracy.md'} and {out / 'stress.md'}")
-    if what == "stress":
-        from .stress import bench_stress
-
-        print(bench_stress(seeds, out))
-        print(f"written to {out / 'stress.md'}")
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("what", nargs="?", default="all",
-                   choices=["throughput", "viewer", "accuracy", "stress", "all"])
-    p.add_argument("--repeat", type=int, default=3, help="throughput: best of N (default 3)")
-    p.add_argument("--seeds", type=int, default=10,
-                   help="accuracy, stress: seeds (worlds) per scene (default 10)")
-    p.add_argument("--sweep-seeds", type=int, default=5, help="accuracy: seeds per sweep point")
-    p.add_argument("--out", type=Path, default=REPORTS, help="report folder (default reports/)")
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m app.bench", description=__doc__)
-    add_arguments(p)
-    a = p.parse_args(argv)
-    run(a.what, a.repeat, a.seeds, a.sweep_seeds, a.out)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

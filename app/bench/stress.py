@@ -30,7 +30,8 @@ from antspin.sim import SimParams, load_scene, simulate
 from antspin.sim.family import draw_world
 from antspin.sim.turntable import TrueRotation
 
-from .accuracy import REPORTS, SCENES, Errors, _cm, _deg, stats
+from . import REPORTS, SCENES
+from .accuracy import Errors, _cm, _deg, stats
 
 #: Methods that range against reference tags: on a scene without any they cannot locate.
 NEEDS_REFERENCES = ("paper", "paper-3d-aoa", "paper-3d-sphere", "multichannel")

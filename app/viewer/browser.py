@@ -85,6 +85,18 @@ def distinct_colours(pixels: np.ndarray) -> int:
 # ---------------------------------------------------------------------- clicking the studio
 
 
+def open_studio(pg, url: str, timeout_ms: int = 30_000) -> list[str]:
+    """Load the studio in ``pg`` until its panel shows; returns the list the page's script
+    errors are collected in (a test asserts it stays empty)."""
+    errors: list[str] = []
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    pg.goto(url, wait_until="domcontentloaded")
+    pg.add_style_tag(content=HIDE_NOTICES)
+    pg.wait_for_selector("canvas", timeout=timeout_ms)
+    pg.get_by_text("ANTspin studio").first.wait_for(timeout=timeout_ms)
+    return errors
+
+
 def field(pg, label: str):
     """The input in a GUI row labelled ``label`` (with a hint, Viser's input loses the
     label's id, so Playwright's get_by_label cannot find it)."""

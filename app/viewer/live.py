@@ -5,7 +5,8 @@ batches at the pace of the capture clock (``speed`` x real time; ``math.inf``: a
 possible) and feeds them to ``antspin.live.LiveLocator``. Each `LiveStep` carries the batch,
 the tags it got located, and when its reads "arrived", so a viewer can log them and the
 read-to-screen latency can be measured. `log_live` is the Rerun consumer; the studio has
-its own (Viser). `bench_live` measures read-to-log latency.
+its own (Viser). ``antspin bench viewer`` (`app.bench.viewers.bench_live`) measures the
+read-to-log latency.
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -27,8 +27,7 @@ from antspin.rotation import Rotation
 from antspin.scene import Scene
 
 from . import model
-
-SCENES = Path(__file__).resolve().parents[2] / "assets" / "scenes"
+from .rerun_columns import SeriesBatch, Times
 
 
 @dataclass
@@ -175,7 +174,7 @@ class RerunLive:
 
         self.rv, self.rec, self.spin = rv, rec, spin
         self.scene, self.method = spin.scene, spin.method
-        self.styles = rv._styles()
+        self.styles = rv.trace_styles()
         self.names = model.tag_names(self.scene)
         self.positions = {t.epc: t.position_m for t in self.scene.tags if t.position_m is not None}
         self.started: set = set()  # entities whose static style was sent
@@ -187,7 +186,7 @@ class RerunLive:
         self._flushed_at: float | None = None  # capture clock of the last flush (or of the start)
         self._rotor: dict[str, list[tuple[float, np.ndarray]]] = {}  # entity -> (time, quaternion)
         self._lit: list[tuple[float, np.ndarray, np.ndarray]] = []  # (time, positions, colours)
-        self._series: dict[str, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}  # (t, rssi, colours)
+        self._trace_reads: dict[str, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}  # (t, rssi, rgb)
         self._queued = 0
         self._legend_due = False
 
@@ -240,7 +239,8 @@ class RerunLive:
                     self.rec.log(path, self.styles["reads"].archetype, static=True)
                     self.started.add(path)
                 n = int(sel.sum())
-                self._series.setdefault(path, []).append((b.t_s[sel], b.rssi_dbm[sel], np.tile(grey, (n, 1))))
+                self._trace_reads.setdefault(path, []).append(
+                    (b.t_s[sel], b.rssi_dbm[sel], np.tile(grey, (n, 1))))
                 self._queued += n
         self._queued += 1 + len(keep)
         if step.located:
@@ -259,25 +259,25 @@ class RerunLive:
         """Send what is queued: one `send_columns` call per entity."""
         import rerun as rr
 
-        rv, rec = self.rv, self.rec
+        rec = self.rec
         for path, rows in self._rotor.items():
             if rows:
-                rec.send_columns(path, indexes=[rv._Times(np.array([t for t, _ in rows]))],
+                rec.send_columns(path, indexes=[Times(np.array([t for t, _ in rows]))],
                                  columns=rr.Transform3D.columns(quaternion=np.stack([q for _, q in rows])))
         self._rotor = {}
         if self._lit:
             cols = rr.Points3D.columns(positions=np.concatenate([p for _, p, _ in self._lit]),
                                        colors=np.concatenate([c for _, _, c in self._lit]))
-            rec.send_columns("world/reads", indexes=[rv._Times(np.array([t for t, _, _ in self._lit]))],
+            rec.send_columns("world/reads", indexes=[Times(np.array([t for t, _, _ in self._lit]))],
                              columns=[*cols.partition([len(p) for _, p, _ in self._lit])])
             self._lit = []
-        if self._series:
-            batch = rv._SeriesBatch(static_styles=True)
-            for path, parts in self._series.items():
+        if self._trace_reads:
+            batch = SeriesBatch(static_styles=True)
+            for path, parts in self._trace_reads.items():
                 t, y, c = (np.concatenate(col) for col in zip(*parts, strict=True))
                 batch.add(path, t, y, c)
             batch.send(rec)
-            self._series = {}
+            self._trace_reads = {}
         if self._legend_due:
             rec.log("legend", self._legend(), static=True)
             self._legend_due = False
@@ -294,7 +294,7 @@ class RerunLive:
             self.located[t.epc] = t
         self.stats.located = sum(t.located for t in self.located.values())
         tags_all = [t for t in self.located.values() if t.located]
-        times = rv._Times(np.array([now]))
+        times = Times(np.array([now]))
         if tags_all:
             pos = np.array([t.position_m for t in tags_all], dtype=np.float32)
             rec.send_columns("world/tags/located", indexes=[times], columns=[*rr.Points3D.columns(
@@ -335,7 +335,7 @@ class RerunLive:
         index = model.spin_read_index(cap)
         if self.chan is None:
             self.chan = rv.ChannelColors(reads.channel_mhz)
-        batch = rv._SeriesBatch(static_styles=True)
+        batch = SeriesBatch(static_styles=True)
         for t in tags:
             for sid, s in t.spins.items():
                 tr = model.spin_trace(cap, t, s, index.get((t.epc, sid)))
@@ -372,56 +372,3 @@ def log_live(rec, spin: LiveSpin, on_step=None, flush_every_s: float = 0.0) -> L
         live.show_located(changed, max(s.t_end_s for s in spin.scene.spins))
         live.flush()
     return live.stats
-
-
-def bench_live(scene_path: str | None = None, seconds: float = 40.0, speed: float = 1.0,
-               seed: int = 1) -> str:
-    """Markdown: read-to-log latency of a live simulated spin at ``speed`` x real time
-    (the first ``seconds`` of the capture clock), logged to a Rerun recording (.rrd sink)."""
-    import dataclasses
-
-    from antspin.sim import load_scene
-
-    from . import rerun_view as rv
-
-    path = Path(scene_path) if scene_path else SCENES / "paper-2d.json"
-    scene, params = load_scene(path)
-    if seconds:
-        t0 = min(s.t_start_s for s in scene.spins)
-        spins = [dataclasses.replace(s, t_end_s=min(s.t_end_s, t0 + seconds),
-                                     sweep_rad=s.sweep_rad * (min(s.t_end_s, t0 + seconds) - s.t_start_s)
-                                     / s.duration_s) for s in scene.spins if s.t_start_s < t0 + seconds]
-        scene = dataclasses.replace(scene, spins=spins)
-    import tempfile
-
-    floor: list[float] = []  # per read: its wait for the end of its batch (a logger taking no time)
-
-    def batch_wait(step, _live) -> None:
-        floor.extend((step.arrived_wall_s[-1] - step.arrived_wall_s).tolist())
-
-    with tempfile.TemporaryDirectory() as tmp:
-        rec = rv.new_recording()
-        rec.save(str(Path(tmp) / "live.rrd"))
-        spin = LiveSpin(scene, params, seed=seed, speed=speed)
-        t_start = time.perf_counter()
-        stats = log_live(rec, spin, on_step=batch_wait)
-        wall = time.perf_counter() - t_start
-        rec.flush()
-        rec.disconnect()
-    s = stats.summary()
-    lat, fl = 1e3 * np.array(stats.latency_s), 1e3 * np.array(floor)
-    rows = [(name, f(lat), f(fl)) for name, f in (("median", np.median),
-                                                  ("p95", lambda x: np.percentile(x, 95)),
-                                                  ("max", np.max))]
-    return "\n".join([
-        f"### Live spin: read-to-log latency ({path.name}, first {seconds:g} s at {speed:g}x real time)", "",
-        f"{s['reads']:,} reads in {s['batches']} batches of 0.1 s, {wall:.1f} s wall; {s['located']} tags "
-        f"located, {s['located_live']} of them while the antenna was turning (LiveLocator), the others "
-        "when the spin ended.", "",
-        "| latency | ms | floor ms | x floor |", "|---|---:|---:|---:|",
-        *[f"| {name} | {v:.1f} | {f:.1f} | {v / f if f > 0 else math.nan:.2f} |" for name, v, f in rows], "",
-        "Latency: from the moment a read is due on the capture clock to the return of the Rerun call "
-        "that logged it (batching included: a read waits for the end of its 0.1 s batch).", "",
-        f"Floor: that wait alone, per read of the same run (due time of its batch's last read minus its "
-        f"own, at {speed:g}x): the latency of a logger that took no time.",
-    ])

@@ -21,6 +21,7 @@ import numpy as np
 
 from antspin.capture import Capture
 from antspin.estimate import Estimates, SpinEstimate, TagEstimate
+from antspin.pattern import cos_exponent
 from antspin.peaks import PeakParams, main_block, unwrap_full_turn
 from antspin.plausibility import LABELS as IMPLAUSIBLE_LABELS
 from antspin.plausibility import implausible_text
@@ -67,11 +68,6 @@ TRACE = {
     "zone": (0, 200, 220),
     "theta_max": (255, 230, 60),
 }
-
-
-def cos_exponent(beamwidth_rad: float) -> float:
-    """q with cos(beamwidth/2)^q = 1/2: the one-way power pattern's exponent."""
-    return math.log(0.5) / math.log(math.cos(beamwidth_rad / 2))
 
 
 def beamwidth_rad(antenna: Antenna) -> float:
@@ -152,12 +148,6 @@ def antenna_track(capture: Capture, antenna_id: str, dt_s: float = 0.05) -> tupl
     if lo < t[0]:
         t, az = np.concatenate([[lo], t]), np.concatenate([[az[0]], az])
     return t, az
-
-
-def azimuth_at(capture: Capture, antenna_id: str, t_s: float) -> float:
-    """Boresight azimuth of an antenna at one time (held between and outside its spins)."""
-    t, az = antenna_track(capture, antenna_id, dt_s=1.0)
-    return float(np.interp(t_s, t, az))
 
 
 def yaw_quaternions(az_rad: np.ndarray) -> np.ndarray:
