@@ -27,7 +27,7 @@ from antspin import __version__
 from antspin.capture import CaptureError, read_capture
 from antspin.estimate import Estimates
 from antspin.methods import METHODS, get_method
-from antspin.plausibility import implausible_text
+from app.viewer.model import summary_line
 
 
 def _cm(x: float | None) -> str:
@@ -63,14 +63,7 @@ def format_table(est: Estimates) -> str:
                          for i, (c, w) in enumerate(zip(cells, widths, strict=True))).rstrip()
 
     out = [line(header), line(["-" * w for w in widths])] + [line(r) for r in rows]
-    s = est.summary()
-    foot = f"{s['located']} located, {s['failed']} not located"
-    if implausible := implausible_text(est):
-        foot += f", {implausible}"
-    if "mean_error_m" in s:
-        foot += (f"; error mean {_cm(s['mean_error_m'])} cm, median {_cm(s['median_error_m'])} cm,"
-                 f" p90 {_cm(s['p90_error_m'])} cm, max {_cm(s['max_error_m'])} cm")
-    out += ["", foot]
+    out += ["", summary_line(est, sep="; ", max_error=True)]
     failed = [t for t in est.tags if not t.located]
     for t in failed:
         out.append(f"  {t.epc}: " + "; ".join(t.reasons[f] for f in t.flags))

@@ -540,15 +540,18 @@ def tag_report(tag: TagEstimate, method: str = "", pending: bool = False) -> str
     return "\n".join(lines)
 
 
-def summary_line(estimates: Estimates) -> str:
-    """'38 located, 2 not located, 3 implausible (below floor) · error mean ...'."""
+def summary_line(estimates: Estimates, sep: str = " · ", max_error: bool = False) -> str:
+    """'38 located, 2 not located, 3 implausible (below floor) · error mean ...' (the viewers;
+    ``antspin locate``'s footer is the same with ``sep="; "`` and the max error)."""
     s = estimates.summary()
     out = f"{s['located']} located, {s['failed']} not located"
     if implausible := implausible_text(estimates):
         out += f", {implausible}"
     if "mean_error_m" in s:
-        out += (f" · error mean {100 * s['mean_error_m']:.1f} cm, median {100 * s['median_error_m']:.1f} cm, "
-                f"p90 {100 * s['p90_error_m']:.1f} cm")
+        out += (f"{sep}error mean {100 * s['mean_error_m']:.1f} cm, "
+                f"median {100 * s['median_error_m']:.1f} cm, p90 {100 * s['p90_error_m']:.1f} cm")
+        if max_error:
+            out += f", max {100 * s['max_error_m']:.1f} cm"
     return out
 
 
