@@ -37,6 +37,7 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/antspin bench all
+	$(BIN)/python scripts/readme_figures.py
 
 screenshots: $(STAMP)
 	$(BIN)/python scripts/screenshots.py

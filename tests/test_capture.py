@@ -126,8 +126,11 @@ def test_reference_without_position(cap_dir):
     e = error_of(cap_dir)
     assert e.field == "tags[1].position" and "has no position" in str(e)
     text = (cap_dir / "capture.json").read_text().splitlines()
-    # the line named is the tag's own object
-    assert '"epc"' in "\n".join(text[e.line - 1:e.line + 1]) or "{" in text[e.line - 1]
+    # the line named is the one that opens tags[1]'s own object (the nearest value that is
+    # there): a "{" alone, followed by tags[1]'s EPC, found here by its value
+    epc = json.loads("\n".join(text))["tags"][1]["epc"]
+    own = [i for i, s in enumerate(text, start=1) if s.strip() == f'"epc": "{epc}",']
+    assert len(own) == 1 and text[e.line - 1].strip() == "{" and e.line == own[0] - 1, (e.line, own)
 
 
 @pytest.mark.parametrize("edit,field,message", [

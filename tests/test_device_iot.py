@@ -55,11 +55,16 @@ def reader_for(emu: IotEmulator, **options) -> IotReader:
     return IotReader(host, port=int(port), timeout_s=3.0, **options)
 
 
-def collect(reader: IotReader, n: int) -> list:
+def collect(reader: IotReader, n: int, handed: list | None = None) -> list:
+    """At least ``n`` reads (or what came before the deadline); ``handed`` gets, per read,
+    this machine's monotonic time just after the driver handed it over."""
     got: list = []
     deadline = time.monotonic() + DEADLINE_S
     while len(got) < n and time.monotonic() < deadline:
-        got += reader.reads(0.1)
+        batch = reader.reads(0.1)
+        got += batch
+        if handed is not None:
+            handed += [time.monotonic()] * len(batch)
     return got
 
 
@@ -84,7 +89,8 @@ def test_reads_carry_the_simulators_values_on_host_time(clock):
         assert reader.info["firmware"] and reader.info["serial"] == emu.serial
         assert emu.stream_config["keepAliveIntervalSeconds"] == 1  # set for the run
         reader.start()
-        got = collect(reader, 100)
+        handed: list[float] = []
+        got = collect(reader, 100, handed)
         reader.stop()
         reader.close()
         assert emu.stream_config["keepAliveIntervalSeconds"] == 30  # the reader's own, given back
@@ -96,7 +102,8 @@ def test_reads_carry_the_simulators_values_on_host_time(clock):
     assert {r.epc for r in got} <= epcs and len({r.epc for r in got}) > 3
     sent = emu.log[: len(got)]
     assert len(sent) == len(got)
-    for read, (t, port, epc, rssi, phase, mhz) in zip(got, sent, strict=True):
+    late = []  # how late each read's host time is: the clock map's offset, a running minimum
+    for read, handed_t, (t, port, epc, rssi, phase, mhz) in zip(got, handed, sent, strict=True):
         assert read.epc == epc and read.port == port
         assert abs(read.rssi_dbm - rssi) <= 0.005 + 1e-9  # peakRssiCdbm: centi-dBm
         assert 0.0 <= read.phase_rad < 2 * math.pi
@@ -105,8 +112,12 @@ def test_reads_carry_the_simulators_values_on_host_time(clock):
         assert abs(read.channel_mhz - mhz) < 1e-9  # frequency: kHz
         assert math.isnan(read.doppler_hz)  # the interface reports none
         assert abs(read.reader_t_s - emu.reader_time(t)) < 2e-6  # lastSeenTime, microseconds
-        # the reader's clock (hours off, or 1970) mapped onto this machine's monotonic clock
-        assert abs(read.host_t_s - world.to_monotonic(t)) < 0.5
+        # the reader's clock (hours off, or 1970) mapped onto this machine's monotonic clock:
+        # never before the read happened (the lower envelope), never after the driver handed
+        # it over, however slow the machine
+        assert world.to_monotonic(t) - 1e-4 <= read.host_t_s <= handed_t, (read, handed_t)
+        late.append(read.host_t_s - world.to_monotonic(t))
+    assert all(b <= a + 1e-5 for a, b in zip(late, late[1:], strict=False)), late
     assert reader.events["tag"] >= len(got)
 
 

@@ -57,12 +57,17 @@ def wait_for(predicate, what: str, deadline_s: float = DEADLINE_S):
     raise AssertionError(f"gave up waiting for {what}")
 
 
-def collect(reader: LlrpReader, n: int) -> list:
+def collect(reader: LlrpReader, n: int, handed: list | None = None) -> list:
+    """At least ``n`` reads; ``handed`` gets, per read, this machine's monotonic time just
+    after the driver handed it over."""
     out: list = []
     end = time.monotonic() + DEADLINE_S
     while len(out) < n:
         assert time.monotonic() < end, f"only {len(out)} reads arrived"
-        out += reader.reads(0.1)
+        batch = reader.reads(0.1)
+        out += batch
+        if handed is not None:
+            handed += [time.monotonic()] * len(batch)
     return out
 
 
@@ -213,13 +218,15 @@ def test_llrp_reader_reads_the_world(emulator):
         reader.start()
         assert reader.info["tx_power_dbm"] == {1: 25.0} and emu.tx_power_dbm == {1: 25.0}
         assert emu.rospecs and next(iter(emu.rospecs.values())).search_mode == 2
-        reads = collect(reader, 60)
+        handed: list[float] = []
+        reads = collect(reader, 60, handed)
         reader.stop()
         sent = list(emu.sent)
 
     epcs = {t.epc.upper() for t in world.scene.tags}
     assert len(sent) >= len(reads)
-    for got, (t_s, port, epc, rssi, phase, doppler, mhz) in zip(reads, sent, strict=False):
+    late = []  # how late each read's host time is: the clock map's offset, a running minimum
+    for got, handed_t, (t_s, port, epc, rssi, phase, doppler, mhz) in zip(reads, handed, sent, strict=False):
         assert got.port == port == 1 and got.epc == epc and got.epc in epcs
         assert abs(got.rssi_dbm - rssi) < 0.006                        # ImpinjPeakRSSI, centi-dBm
         assert 0 <= got.phase_rad < 2 * math.pi
@@ -227,10 +234,11 @@ def test_llrp_reader_reads_the_world(emulator):
         assert abs(got.doppler_hz - doppler) <= 1 / 32 + 1e-9          # 1/16 Hz steps
         assert got.channel_mhz == pytest.approx(mhz) and got.channel_mhz in ETSI_MHZ
         # The reader's clock is ~1970 (unset), yet host times land on time.monotonic(): never
-        # before the read (the lower envelope), late by the emulator's batching at most.
+        # before the read (the lower envelope), never after the driver handed it over.
         assert abs(got.reader_t_s - got.host_t_s) > 1e6
-        true_t = world.to_monotonic(t_s)
-        assert -1e-4 < got.host_t_s - true_t < 0.5
+        assert world.to_monotonic(t_s) - 1e-4 < got.host_t_s <= handed_t, (got, handed_t)
+        late.append(got.host_t_s - world.to_monotonic(t_s))
+    assert all(b <= a + 1e-5 for a, b in zip(late, late[1:], strict=False)), late
     assert len({r.channel_mhz for r in reads}) >= 2  # the hop table was used, not one channel
 
 

@@ -6,7 +6,7 @@ import synthetic as S
 
 from antspin.live import LiveLocator
 from antspin.methods import get_method
-from antspin.reads import Read, concat_reads
+from antspin.reads import Read, Reads, concat_reads
 
 
 def batches(reads, batch_s=0.5):
@@ -41,14 +41,37 @@ def test_feed_single_reads_and_concat():
     scene = S.scene_2d()
     cap = S.capture(scene)
     r = cap.reads
-    reads = [Read(float(r.t_s[i]), "A", r.epcs[r.epc[i]], float(r.rssi_dbm[i])) for i in range(200)]
+
+    def read(i):
+        return Read(float(r.t_s[i]), "A", r.epcs[r.epc[i]], float(r.rssi_dbm[i]))
+
+    reads = [read(i) for i in range(200)]
     live = LiveLocator(scene)
     live.feed(reads[:100])
     live.feed(reads[100:])
     merged = live.reads()
     assert len(merged) == 200 and np.all(np.diff(merged.t_s) >= 0)
+    # two slices of one table: the same 20 reads with the same codes; given out of time
+    # order, the same reads sorted by time
     both = concat_reads([r.take(slice(0, 10)), r.take(slice(10, 20))])
-    assert both.epcs == r.epcs or set(both.epcs) <= set(r.epcs)
+    assert both.epcs == r.epcs and both.antenna_ids == r.antenna_ids
+    assert np.array_equal(both.t_s, r.t_s[:20]) and np.array_equal(both.epc, r.epc[:20])
+    assert np.array_equal(both.rssi_dbm, r.rssi_dbm[:20])
+    swapped = concat_reads([r.take(slice(10, 20)), r.take(slice(0, 10))])
+    assert np.all(np.diff(swapped.t_s) >= 0) and swapped.epcs == r.epcs
+    assert sorted(zip(swapped.t_s, swapped.epc, swapped.rssi_dbm, strict=True)) == sorted(
+        zip(r.t_s[:20], r.epc[:20], r.rssi_dbm[:20], strict=True))
+    # batches with their own code tables (as a stream delivers them): one table of every
+    # EPC, in order of first appearance, and each read keeps its own EPC
+    half = len(r) // 2  # half a turn later the beam faces other tags
+    later = [read(i) for i in range(half, half + 200)]
+    a, b = Reads.from_reads(reads), Reads.from_reads(later)
+    assert set(b.epcs) - set(a.epcs) and set(a.epcs) - set(b.epcs)  # the tables do differ
+    joined = concat_reads([b, a])
+    assert joined.epcs == tuple(dict.fromkeys([*b.epcs, *a.epcs]))
+    got = sorted((t, joined.epcs[e], x)
+                 for t, e, x in zip(joined.t_s, joined.epc, joined.rssi_dbm, strict=True))
+    assert got == sorted((x.t_s, x.epc, x.rssi_dbm) for x in [*reads, *later])
 
 
 def test_live_on_the_simulator_locates_during_the_spin():

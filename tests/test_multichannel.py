@@ -59,9 +59,40 @@ def test_time_correction_uses_every_reference_of_the_spin():
         assert t.error_m < 0.01
 
 
-def test_uncertainty_is_reported_in_degrees_and_metres():
-    est = get_method("multichannel").locate(S.capture(S.scene_2d(), channels_mhz=FCC))
-    s = est.tags[0].spins["A1"]
-    assert s.details["bearing_sd_deg"] >= 0 and s.details["distance_sd_m"] >= 0
+def test_uncertainty_is_reported_in_degrees_and_metres_and_is_of_the_errors_size():
+    """On the simulated bookshelf (nominal world, seed 1): every spin of every target gets a
+    finite, positive bearing and distance standard deviation; the errors divided by them
+    are of order 1 (RMS 0.46 for bearings and 1.11 for distances at this seed; a zero sd
+    or one 10x too wide or too narrow fails), and the 95 % ellipses hold at least 85 % of
+    the position errors (95 % at this seed; 99.0 % over seeds 0-9 in reports/accuracy.md,
+    "Are the covariances honest?")."""
+    from scipy.stats import chi2
+
+    from antspin.rotation import wrap_pi
+    from antspin.sim import load_scene, simulate
+
+    scene, params = load_scene("assets/scenes/paper-2d.json")
+    est = get_method("multichannel").locate(simulate(scene, params, seed=1))
+    assert len(est.tags) == len(scene.targets) and all(t.located for t in est.tags)
+    bearing_z, distance_z, d2 = [], [], []
+    for t in est.tags:
+        for sid, s in t.spins.items():
+            sd_deg, sd_m = s.details["bearing_sd_deg"], s.details["distance_sd_m"]
+            assert 0 < sd_deg < 30 and 0 < sd_m < 1, (t.epc, sd_deg, sd_m)
+            antenna = scene.antenna(scene.spin(sid).antenna)
+            d = t.truth_m - antenna.position_m
+            true = math.atan2(d[1], d[0])
+            bearing_z.append(math.degrees(wrap_pi(s.bearing_rad - true)) / sd_deg)
+            truth_m = float(np.linalg.norm(t.truth_m - antenna.phase_centre_m(true)))
+            distance_z.append((s.distance_m - truth_m) / sd_m)
+        cov = t.covariance_m2
+        assert cov.shape == (3, 3) and np.allclose(cov, cov.T)
+        assert np.linalg.eigvalsh(cov)[-1] > 0 and np.all(np.linalg.eigvalsh(cov) > -1e-12)
+        e = t.position_m - t.truth_m
+        d2.append(float(e @ np.linalg.pinv(cov, rcond=1e-6) @ e))
+    rms = [float(np.sqrt(np.mean(np.square(z)))) for z in (bearing_z, distance_z)]
+    assert 0.2 < rms[0] < 2.0 and 0.5 < rms[1] < 2.5, rms
+    inside = float(np.mean(np.array(d2) <= chi2.ppf(0.95, 2)))  # tags on their plane: 2 dof
+    assert inside >= 0.85, inside
     doc = est.to_json()["tags"][0]
-    assert len(doc["covariance_m2"]) == 3 and math.isfinite(doc["covariance_m2"][0][0])
+    assert np.allclose(doc["covariance_m2"], est.tags[0].covariance_m2, rtol=0, atol=1e-6)
