@@ -194,7 +194,8 @@ def test_the_driver_inventories_the_emulator(paper):
     assert all(math.isnan(r.channel_mhz) and math.isnan(r.reader_t_s) for r in got)
     times = [r.host_t_s for r in got]
     assert times == sorted(times) and t0 <= times[0] and times[-1] <= t1
-    assert reader.stats["crc_errors"] == 0 and reader.stats["no_tag_rounds"] >= 0
+    assert reader.stats["crc_errors"] == 0
+    assert reader.stats["no_tag_rounds"] == emu.empty_rounds  # each "no tag" frame seen as one
 
 
 def test_a_fixed_channel_the_reissued_poll_and_the_qm100_room():

@@ -98,6 +98,7 @@ class M100Emulator(SerialEmulator):
         self.commands: list[int] = []
         self.sent: deque[tuple[float, str, int, float]] = deque(maxlen=200_000)  # world t, EPC, dBm, MHz
         self.rounds = 0
+        self.empty_rounds = 0  # "no tag" frames sent
         self.corrupted_sent = 0
         self.carrier_mismatch = False
         # faults
@@ -325,6 +326,8 @@ class M100Emulator(SerialEmulator):
             return self._error(code)
         # multiple polling's notifications carry 0x22 as single polling's do (see the driver)
         data = self._notifications(reads)
+        if not data:
+            self.empty_rounds += 1
         self._write(data if data else build_frame(TYPE_RESPONSE, CMD_ERROR, bytes([ERR_INVENTORY])))
 
     def _single_poll(self) -> None:
