@@ -8,7 +8,8 @@
   and words of a tag located where no tag can be.
 - `reveal_time_s`: when the beam has passed a tag (its estimate appears then).
 - `bearing_rays`: each tag's bearing from each spin, as line segments.
-- `traces`: each tag's RSSI trace in each spin with the §5.2 fit, ready to plot (`traces.py`, re-exported here).
+- `traces`: each tag's RSSI trace in each spin with the §5.2 fit, ready to plot (in
+  `traces.py`, re-exported here).
 - `tag_report`: the numbers and flags of one tag, as Markdown.
 """
 
