@@ -101,6 +101,21 @@ def _start(args: list[str], until: str, new_session: bool = False):
     pytest.fail(f"no {until!r} from antspin {' '.join(args)}:\n{''.join(seen)}{err}")
 
 
+def _reap(proc) -> None:
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait(30)
+
+
+def _signal_and_wait(proc, send) -> str:
+    """Send the signal, wait for the process to end by itself; its stderr."""
+    try:
+        send()
+        return proc.communicate(timeout=120)[1]
+    finally:
+        _reap(proc)
+
+
 def _wait_listening(port: int) -> None:
     deadline = time.monotonic() + 60
     while not sinks.listening(port) and time.monotonic() < deadline:
@@ -123,15 +138,10 @@ def test_view_serve_stops_its_server_on_a_signal(sig, to_group):
         _wait_listening(grpc)
         children = _descendants(proc.pid)
         assert any("rerun" in c for c in _alive(children)), children  # the server is ours
-        if to_group:
-            os.killpg(proc.pid, sig)
-        else:
-            proc.send_signal(sig)
-        _, err = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(30)
+    except BaseException:
+        _reap(proc)
+        raise
+    err = _signal_and_wait(proc, lambda: os.killpg(proc.pid, sig) if to_group else proc.send_signal(sig))
     assert proc.returncode == 0, err
     assert not sinks.listening(web) and not sinks.listening(grpc)
     assert _alive(children) == []
@@ -179,12 +189,10 @@ def test_studio_stops_on_sigterm(tmp_path):
     proc, _ = _start(["studio", "--port", str(port), "--work", str(tmp_path / "work")], "ANTspin studio:")
     try:
         _wait_listening(port)
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(30)
+    except BaseException:
+        _reap(proc)
+        raise
+    err = _signal_and_wait(proc, lambda: proc.send_signal(signal.SIGTERM))
     assert proc.returncode == 0, err
     assert not sinks.listening(port)
     assert "Traceback" not in err, err
