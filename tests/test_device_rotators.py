@@ -268,19 +268,21 @@ def test_pelco_pan_and_stop_with_position_answers(world, pelco):
     start = truth_deg(world)
     assert rot.has_encoder
     assert rot.speed_for(50.0) == (0x20, 45.0)
-    t_cmd = rot.rotate(45.0, 90.0, 1)  # ccw = pan left; the head's angle goes 10 -> 325 (wraps)
+    # 45 deg/s (0x20), not the top speed: the stop lands speed x (scheduling delay) late,
+    # and 3 deg is 66 ms here, where a loaded 2-core machine can hold a thread for 35 ms
+    t_cmd = rot.rotate(45.0, 45.0, 1)  # ccw = pan left; the head's angle goes 10 -> 325 (wraps)
     reports = spin_out(rot)
     commands = [m for m in emu.messages if m[3] != 0x51]  # all but the position queries
-    assert commands[-2:] == [pan_frame(1, True, 0x3F), stop_frame(1)]
+    assert commands[-2:] == [pan_frame(1, True, 0x20), stop_frame(1)]
     assert truth_deg(world) == pytest.approx(start + 45.0, abs=3.0)
     assert emu.head_angle_deg() == pytest.approx(325.0, abs=3.0)
     during = [r for r in reports if r.host_t_s > t_cmd]
     assert len(during) >= 3
     for r in reports:
-        assert r.azimuth_deg == pytest.approx(truth_deg(world, r.host_t_s), abs=90.0 / rot.query_hz)
+        assert r.azimuth_deg == pytest.approx(truth_deg(world, r.host_t_s), abs=45.0 / rot.query_hz)
     assert reports[-1].azimuth_deg == pytest.approx(truth_deg(world), abs=0.02)
     rate = (truth_deg(world, t_cmd + 0.4) - truth_deg(world, t_cmd + 0.2)) / 0.2
-    assert rate == pytest.approx(90.0 * 1.02, rel=1e-3)  # the table's speed for 0x3F, +2 %
+    assert rate == pytest.approx(45.0 * 1.02, rel=1e-3)  # the table's speed for 0x20, +2 %
 
 
 @pytest.mark.parametrize("pelco", [{"emulator": {"supports_query": False},

@@ -106,12 +106,15 @@ def test_stop_cuts_the_spin_and_says_so(tmp_path):
 
 def test_the_relay_switches_the_table(tmp_path):
     assert relay_frame(True) == bytes.fromhex("A00101A2") and relay_frame(False) == bytes.fromhex("A00100A1")
-    scene, params = fast_scene()
+    # 24 deg/s, not the suite's 72: the table turns when the relay's frame is read, so a
+    # loaded machine's scheduling delay leaves speed x delay of the turn unswept at the end
+    speed = 24.0
+    scene, params = fast_scene(speed)
     world = EmulatedWorld(scene, params.replace(turntable_latency_s=0.0, turntable_latency_sigma_s=0.0))
     with RelayEmulator(world) as relay:
         switch = LcusRelay(relay.path)
         reader = open_reader("sim", (1,), world=world)
-        rotator = open_rotator(f"timed:{SPEED}?relay={relay.path}".split("?")[0], switch=switch)
+        rotator = open_rotator(f"timed:{speed}", switch=switch)
         result = SpinSession(reader, {"A": rotator}, scene, tmp_path / "cap").run()
         switch.close()
         assert result.ended["how"] == "completed"
@@ -120,7 +123,7 @@ def test_the_relay_switches_the_table(tmp_path):
             time.sleep(0.05)
         assert [on for _, on in relay.switches] == [True, False]
         on_t, off_t = relay.switches[0][0], relay.switches[1][0]
-        assert off_t - on_t == pytest.approx(5.0, abs=0.5), (on_t, off_t)
+        assert off_t - on_t == pytest.approx(360.0 / speed, abs=0.5), (on_t, off_t)
     located = get_method("paper").locate(read_capture(tmp_path / "cap")).summary()["located"]
     # a real-time spin is one more draw of the same physics: offline, seeds 0-11 of this
     # scene locate 36 to 40 of its 40 tags, so the live one must do as well within noise
