@@ -8,6 +8,7 @@ spin that saw the tag (bearing, distance, peak and the fitted curve the viewer d
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 from dataclasses import dataclass, field
@@ -203,16 +204,25 @@ class Estimates:
                         "references": [tag_doc(t) for t in self.references],
                         "summary": self.summary(), "options": self.options})
 
+    def json_text(self) -> str:
+        """The estimates document (`to_json`) as `write_json` writes it."""
+        return json.dumps(self.to_json(), indent=1, allow_nan=False) + "\n"
+
+    def csv_text(self) -> str:
+        """One row per target: position in metres, error, flags (';'-separated)."""
+        buf = io.StringIO(newline="")
+        w = csv.writer(buf)
+        w.writerow(["epc", "x_m", "y_m", "z_m", "error_m", "spins", "flags"])
+        for t in self.tags:
+            p = [""] * 3 if t.position_m is None else [f"{v:.4f}" for v in t.position_m]
+            e = "" if t.error_m is None else f"{t.error_m:.4f}"
+            w.writerow([t.epc, *p, e, ";".join(t.spins), ";".join(t.flags)])
+        return buf.getvalue()
+
     def write_json(self, path: str | Path) -> None:
-        Path(path).write_text(json.dumps(self.to_json(), indent=1, allow_nan=False) + "\n",
-                              encoding="utf-8")
+        Path(path).write_text(self.json_text(), encoding="utf-8")
 
     def write_csv(self, path: str | Path) -> None:
-        """One row per target: position in metres, error, flags (';'-separated)."""
+        """`csv_text` to a file (the csv module's CR-LF rows, as written before)."""
         with open(path, "w", newline="", encoding="utf-8") as fh:
-            w = csv.writer(fh)
-            w.writerow(["epc", "x_m", "y_m", "z_m", "error_m", "spins", "flags"])
-            for t in self.tags:
-                p = [""] * 3 if t.position_m is None else [f"{v:.4f}" for v in t.position_m]
-                e = "" if t.error_m is None else f"{t.error_m:.4f}"
-                w.writerow([t.epc, *p, e, ";".join(t.spins), ";".join(t.flags)])
+            fh.write(self.csv_text())

@@ -831,12 +831,15 @@ class LlrpEmulator(Emulator):
         return b""
 
     def _targets(self, s: _Session, body: bytes, what: str) -> list[ROSpec]:
+        """The ROSpecs a request names: its ROSpecID, or all of them for 0."""
         (rospec_id,), _ = wire.unpack(">I", body, what)
-        if rospec_id == 0:
-            return list(s.rospecs.values())
+        return list(s.rospecs.values()) if rospec_id == 0 else [self._rospec(s, rospec_id)]
+
+    @staticmethod
+    def _rospec(s: _Session, rospec_id: int) -> ROSpec:
         if rospec_id not in s.rospecs:
             raise wire.LlrpError(wire.A_INVALID, f"ROSpec {rospec_id} does not exist")
-        return [s.rospecs[rospec_id]]
+        return s.rospecs[rospec_id]
 
     def _delete_rospec(self, s: _Session, body: bytes) -> bytes:
         for r in self._targets(s, body, "DELETE_ROSPEC"):
@@ -856,9 +859,7 @@ class LlrpEmulator(Emulator):
 
     def _start_rospec(self, s: _Session, body: bytes) -> bytes:
         (rospec_id,), _ = wire.unpack(">I", body, "START_ROSPEC")
-        r = s.rospecs.get(rospec_id)
-        if r is None:
-            raise wire.LlrpError(wire.A_INVALID, f"ROSpec {rospec_id} does not exist")
+        r = self._rospec(s, rospec_id)
         if r.state == "disabled":
             raise wire.LlrpError(wire.A_INVALID, f"ROSpec {rospec_id} is disabled; ENABLE_ROSPEC first")
         if r.state == "inactive":
@@ -867,9 +868,7 @@ class LlrpEmulator(Emulator):
 
     def _stop_rospec(self, s: _Session, body: bytes) -> bytes:
         (rospec_id,), _ = wire.unpack(">I", body, "STOP_ROSPEC")
-        r = s.rospecs.get(rospec_id)
-        if r is None:
-            raise wire.LlrpError(wire.A_INVALID, f"ROSpec {rospec_id} does not exist")
+        r = self._rospec(s, rospec_id)
         if r.state != "active":
             raise wire.LlrpError(wire.A_INVALID, f"ROSpec {rospec_id} is not active")
         self._end(s, r)

@@ -64,12 +64,7 @@ class ExportPanel:
 
     def estimates_bytes(self, fmt: str) -> bytes:
         """The estimates as the file `export` writes, in memory."""
-        import tempfile
-
-        with tempfile.TemporaryDirectory() as tmp:
-            path = Path(tmp) / f"estimates.{fmt}"
-            self._write(path, fmt)
-            return path.read_bytes()
+        return self._text(fmt).encode("utf-8")
 
     def export(self, path: str | Path, fmt: str | None = None, overwrite: bool = False) -> Path:
         """Write the estimates as JSON (`Estimates.write_json`) or CSV (`write_csv`) to a file
@@ -87,10 +82,15 @@ class ExportPanel:
         self.g_summary.content = self._summary_text() + f"\n\nsaved {self.folders.shown(path)}"
         return path
 
-    def _write(self, path: Path, fmt: str) -> None:
+    def _text(self, fmt: str) -> str:
         if fmt == "csv":
-            self.estimates.write_csv(path)
-        elif fmt == "json":
-            self.estimates.write_json(path)
-        else:
-            raise ValueError(f"export format must be json or csv, not {fmt!r}")
+            return self.estimates.csv_text()
+        if fmt == "json":
+            return self.estimates.json_text()
+        raise ValueError(f"export format must be json or csv, not {fmt!r}")
+
+    def _write(self, path: Path, fmt: str) -> None:
+        text = self._text(fmt)  # an unknown format is refused before anything is written
+        # as Estimates.write_csv / write_json write them (the CSV's own CR-LF rows kept)
+        with open(path, "w", newline="" if fmt == "csv" else None, encoding="utf-8") as fh:
+            fh.write(text)
