@@ -47,6 +47,17 @@ FLAGS = {
     "no_phase": "the capture has no phase for this tag",
     "no_channel": "reads carry no carrier frequency, so phases cannot be paired",
     "single_channel": "fewer than two carrier frequencies near the bearing",
+    # Diagnostics of `fused` (antspin.methods.fused): the tag is located, but look at it
+    "lobe_sparse": "few reads on the main lobe: its centre rests on little",
+    "lobe_one_sided": "the reads cover one side of the lobe only, so its centre is extrapolated",
+    "lobe_noisy": "the reads scatter about the antenna pattern far more than the references' do",
+    "lobe_asymmetric": "one skirt of the lobe is well above the pattern: shadowing or a reflection",
+    "phase_multipath": "many carriers' phases lie off the range line: multipath near the tag",
+    "phase_uncalibrated": "no reference to calibrate the carriers' phase offsets; one offset assumed",
+    "ranges_disagree": "the boresight RSSI and the phase range disagree beyond their errors",
+    "references_disagree": "the references, located as targets, miss their positions beyond their fits",
+    "fit_inconsistent": "the spins' bearings and ranges do not meet at one point",
+    "uncertain": "the 95 % error radius is over twice the median of the capture's tags",
     # Raised on located tags by the plausibility check every method ends with
     # (`antspin.plausibility`); the position is kept where it was estimated.
     "below_floor": "the position is below the floor, where no tag can be",
@@ -86,6 +97,8 @@ class TagEstimate:
     reasons: dict[str, str] = field(default_factory=dict)
     truth_m: np.ndarray | None = None
     plane: str | None = None
+    #: 0-1, where a method scores its own result (`fused`); None where it does not
+    quality: float | None = None
 
     def flag(self, code: str, reason: str | None = None) -> None:
         """Raise ``code`` (one of `FLAGS`) with a specific reason; the first reason is kept."""
@@ -195,6 +208,8 @@ class Estimates:
                 doc["flag_reasons"] = dict(t.reasons)
             if t.covariance_m2 is not None:
                 doc["covariance_m2"] = [[_num(v, 6) for v in row] for row in t.covariance_m2]
+            if t.quality is not None:
+                doc["quality"] = _num(t.quality, 3)
             if t.error_m is not None:
                 doc["error_m"] = _num(t.error_m)
             return doc

@@ -19,6 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .lobe import pattern_db
+
 #: Free-space exponent of monostatic backscatter in RSSI terms: n = 2 each way.
 FREE_SPACE_EXPONENT = 4.0
 #: Exponents Eq. 1 can have in RSSI terms (twice the one-way exponent): measured one-way
@@ -103,3 +105,57 @@ def distance_from_pair(rssi_tag_dbm: float, rssi_r1_dbm: float, rssi_r2_dbm: flo
         return PairRange(n, None, "reference_inconsistent")
     d_m = float(distance_from_references(rssi_tag_dbm, rssi_r1_dbm, rssi_r2_dbm, d_r1_m, d_r2_m))
     return PairRange(n, d_m, None if 0 < d_m <= max_distance_m else "distance_implausible")
+
+
+@dataclass(frozen=True)
+class PatternPathLoss:
+    """Eq. 1 with the elevation pattern: a tag's boresight RSSI (the lobe fit's amplitude)
+    is ``P0_antenna - 10 n lg d + P(el)``, P the two-way pattern (`antspin.lobe.pattern_db`)
+    at the tag's elevation from the boresight. A tag below or above the beam is weaker
+    for its elevation, not its distance; the plain Eq. 1 takes it for farther away.
+    ``sigma_db``: a tag's spread about the line (tag-to-tag gain and sensitivity);
+    ``source`` says how the parameters were found."""
+
+    p0_dbm: dict[str, float]
+    exponent: float
+    q: float
+    sigma_db: float
+    references: int
+    source: str
+
+    def predict_dbm(self, antenna: str, distance_m: float, elevation_rad: float) -> float:
+        return (self.p0_dbm[antenna] - 10.0 * self.exponent * math.log10(max(distance_m, 1e-3))
+                + float(pattern_db(np.array(elevation_rad), self.q)))
+
+
+#: Prior spread of a tag's boresight RSSI about the path-loss line (dB) when too few
+#: references measure it: tag-to-tag gain and sensitivity spread of one inlay model,
+#: 1-2 dB (Nikitin & Rao, "Performance limitations of passive UHF RFID systems", IEEE
+#: APS 2006), with the multipath of one place, 1.3 dB median and 2.8 dB p90 on a real
+#: R420 (shared/facts/real-reader-data.md): sqrt(2^2 + 2^2), about 3 dB.
+TAG_SPREAD_PRIOR_DB = 3.0
+
+
+def fit_pattern_pathloss(amplitude_dbm, distance_m, elevation_db, antenna, q: float
+                         ) -> PatternPathLoss | None:
+    """`PatternPathLoss` by least squares on the references: one P0 per antenna, one n
+    (within `EXPONENT_RANGE`, else the free-space 4) when any antenna has two distinct
+    distances; ``elevation_db`` is each reference's P(el). None without references."""
+    a = np.asarray(amplitude_dbm, dtype=float) - np.asarray(elevation_db, dtype=float)
+    d = np.asarray(distance_m, dtype=float)
+    g = np.asarray(antenna)
+    if a.size == 0:
+        return None
+    groups = sorted(set(g.tolist()))
+    x = -10.0 * np.log10(d)
+    n = fit_log_distance(a, d, g)
+    source = f"P0 and n fitted to {a.size} reference(s)"
+    if n is None or not EXPONENT_RANGE[0] <= n <= EXPONENT_RANGE[1]:
+        n = FREE_SPACE_EXPONENT
+        source = f"P0 from {a.size} reference(s), free-space n = 4"
+    p0 = {k: float(np.mean(a[g == k] - n * x[g == k])) for k in groups}
+    resid = a - np.array([p0[k] for k in g]) - n * x
+    params = len(groups) + (1 if source.startswith("P0 and n") else 0)
+    dof = a.size - params
+    sigma = (max(math.sqrt(float(resid @ resid) / dof), 1.0) if dof >= 2 else TAG_SPREAD_PRIOR_DB)
+    return PatternPathLoss(p0, float(n), q, sigma, int(a.size), source)

@@ -8,7 +8,8 @@
    bearing and distance in that spin (a `SpinEstimate`), flags raised on the tag;
 3. places every target (`Method.place`): ``not_read`` when no spin read it, else
    `Method.locate_2d` on the tag's plane or `Method.locate_3d`;
-4. for methods that report their references (``reports_references``), calls
+4. lets the method compare the placed targets with each other (`Method.review`);
+5. for methods that report their references (``reports_references``), calls
    `Method.observe_reference` for every reference and spin that read it;
 
 and `Method.locate`, what callers call, ends it with the plausibility check. A method
@@ -138,6 +139,7 @@ class Method(ABC, Generic[State]):
                     tag.spins[sid] = self.observe(tag, target, view, state)
             self.place(tag, target, scene, views)
             tags.append(tag)
+        self.review(tags, state)
         references = []
         if self.reports_references:
             for ref in scene.references:
@@ -186,6 +188,10 @@ class Method(ABC, Generic[State]):
     def locate_3d(self, tag: TagEstimate, views: dict[str, SpinView]) -> None:
         """Hook: set ``tag.position_m`` (and ``covariance_m2``) of a tag without a plane
         from ``tag.spins``, flagging why where it cannot."""
+
+    def review(self, tags: list[TagEstimate], state: State) -> None:
+        """Hook: after every target is placed, compare them with each other (flag the ones
+        that stand out); default: nothing."""
 
     def observe_reference(self, ref: Tag, view: SpinView, state: State) -> SpinEstimate:
         """Hook, called when ``reports_references``: reference ``ref`` in one spin that read

@@ -1,0 +1,601 @@
+"""``fused``: our estimator. Every read, every reference and every spin in one solve per tag.
+
+The papers throw information away: Shen et al. fit a parabola to ±15° of a lobe whose top
+is flatter than the fading on it, range by RSSI from two references ignoring the
+elevation pattern, and correct one timing offset; Wang et al. trust every phase. Here,
+per capture (`FusedMethod.prepare`), for every spin:
+
+1. **Bearing from the whole lobe** (`antspin.lobe`): the two-way pattern fitted to every
+   read of the main segment with Huber weights and one RSSI offset per carrier; its
+   width calibrated on the spin's reference tags (`antspin.lobe.calibrate_shape`).
+2. **Timing from every reference** (`antspin.timing`): the start offset (latency and
+   squint) and the turntable's speed error from the references' lobe centres, or the
+   offset alone with an encoder or a single reference (Shen Eq. 9), named in the
+   spin's ``timing`` detail.
+3. **Path loss that knows the geometry** (`antspin.pathloss.PatternPathLoss`): P0 and n
+   fitted to all references, the elevation pattern included, so a bottom-layer tag is
+   not taken for a far one.
+4. **Phase ranging** (`antspin.phase_ranging`): per-read pi jumps undone, the reader's
+   per-carrier offsets calibrated on the references, a robust slope that rejects the
+   carriers multipath bent.
+5. **Honest uncertainty**: every reference is located as if it were a target against
+   the others (leave one out); the scatter beyond what the fits explain is added to every
+   target's variance (`Systematic`: a random-effects estimate). The solve weighs by that
+   estimate; the covariance it reports widens it by Student's t for the few references
+   it rests on, so two references do not buy the confidence of twenty.
+
+Per tag (`FusedMethod.locate_2d` / `locate_3d`, one solver): the bearings of every spin,
+the phase ranges and the boresight RSSI (through 3.) in one robust nonlinear least
+squares (scipy's ``least_squares``, soft-L1 loss, Triggs et al., "Bundle adjustment - a
+modern synthesis", 2000, §3.1 on robust costs) bounded by the shelf volume; on the tag's
+plane a stiff constraint keeps it there. The position's covariance is the Gauss-Newton
+one scaled by the residuals' Birge ratio. Diagnostics (lobe coverage, sparse or noisy
+lobe, asymmetry, double lobe, carriers rejected, RSSI and phase ranges that disagree,
+references that disagree, a fit that does not close, a wide ellipse) become flags with
+reasons, and a quality score in [0, 1].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.special import stdtrit
+
+from .. import geometry as geo
+from ..capture import Capture
+from ..estimate import SpinEstimate, TagEstimate
+from ..lobe import LobeFit, LobeShape, calibrate_shape, fit_lobe, pattern_db
+from ..pathloss import PatternPathLoss, fit_pattern_pathloss
+from ..phase_ranging import (
+    CarrierOffsets,
+    CarrierPhases,
+    PhaseRange,
+    calibrate_carriers,
+    carrier_phases,
+    phase_range,
+)
+from ..rotation import wrap_pi
+from ..scene import Antenna, Plane, Scene, Tag
+from ..timing import SpinTiming, fit_timing
+from .base import Method, MethodOptions, SpinView
+from .steps import SpinPeak, reference_distance, spin_peaks
+
+#: One-way half-power beamwidth assumed for the lobe shape when neither the scene's
+#: antenna nor any reference gives one: a 9 dBic UHF panel's (e.g. Laird S9028PCL, 70°).
+DEFAULT_ONE_WAY_HPBW_DEG = 70.0
+#: sd of the plane constraint (m): tight, but keeps the problem smooth.
+PLANE_SD_M = 1e-3
+
+
+@dataclass(frozen=True)
+class FusedOptions(MethodOptions):
+    """``peaks``, ``branch``: as `MethodOptions`. ``min_carriers``: calibrated carriers a
+    phase range needs. ``max_distance_m``: the farthest a passive tag is ranged.
+    ``phase_lobe_deg``: half-width of the lobe whose reads give a tag's phases.
+    ``speed_prior_frac``: prior sd of the turntable's speed error. ``tolerance_m``: the 95 %
+    radius beyond which a tag is flagged ``uncertain`` and its quality drops (a shelf slot)."""
+
+    min_carriers: int = 5
+    max_distance_m: float = 20.0
+    phase_lobe_deg: float = 30.0
+    speed_prior_frac: float = 0.01
+    tolerance_m: float = 0.15
+
+
+@dataclass
+class TagLobe:
+    """A tag's lobe in one spin: the fit, the progress at its centre, its phases."""
+
+    fit: LobeFit | None
+    progress_rad: float = math.nan
+    phases: CarrierPhases | None = None
+    note: tuple[str, str] | None = None  # §5.2's double_lobe note, if any
+    reads: int = 0
+
+
+@dataclass
+class SpinCalibration:
+    """What the references of one spin give every target of it."""
+
+    shape: LobeShape
+    timing: SpinTiming
+    offsets: dict[str, CarrierOffsets]  # by reference EPC: its own carrier offsets
+    reference_sigma_db: float  # median residual scale of the references' lobe fits
+    references: list[str] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class Systematic:
+    """Error the fits cannot see, measured on the references (leave one out): the variance
+    of their bearing and range residuals beyond their formal variances, ``sigma^2 = max(0,
+    mean(r^2 - s^2))`` (a random-effects estimate), and the factor that widens it for the
+    covariance: a new tag's error is Student-t with k - 1 degrees of freedom for k
+    references, so t_{k-1}(0.975) / 1.96 (1.6 for four references, 6.5 for two)."""
+
+    bearing_sd_rad: float = 0.0
+    range_sd_m: float = 0.0
+    bearing_widen: float = 1.0
+    range_widen: float = 1.0
+    bearings: int = 0
+    ranges: int = 0
+
+    @staticmethod
+    def excess(resid: list[float], formal: list[float], sources: int) -> tuple[float, float]:
+        if not resid or sources < 2:
+            return 0.0, 1.0
+        r, f = np.asarray(resid), np.asarray(formal)
+        widen = float(stdtrit(sources - 1, 0.975)) / 1.959963984540054
+        return math.sqrt(max(0.0, float(np.mean(r * r - f * f)))), widen
+
+
+@dataclass
+class FusedState:
+    """Per capture: each spin's lobes by EPC and calibration, the path loss, the systematic
+    error measured on the references, the scene and the volume the tags may be in."""
+
+    lobes: dict[str, dict[str, TagLobe]]
+    calibration: dict[str, SpinCalibration]
+    pathloss: PatternPathLoss | None
+    systematic: Systematic
+    scene: Scene
+    bounds: tuple[np.ndarray, np.ndarray] | None
+    radius95_m: dict[str, float] = field(default_factory=dict)  # filled as targets are placed
+
+
+def elevation_rad(antenna: Antenna, centre_m: np.ndarray, point_m: np.ndarray) -> float:
+    """Elevation of ``point_m`` from the boresight of an antenna facing it (tilt removed)."""
+    d = point_m - centre_m
+    return math.atan2(float(d[2]), float(math.hypot(d[0], d[1]))) - antenna.tilt_rad
+
+
+def volume_bounds(scene: Scene, margin_m: float = 0.15) -> tuple[np.ndarray, np.ndarray] | None:
+    """The box the targets may be in: the shelves' (yaw included) widened by ``margin_m``,
+    cut to the room; the room alone without shelves; None without either."""
+    lo = hi = None
+    if scene.shelves:
+        corners = []
+        for s in scene.shelves:
+            c, y = math.cos(s.yaw_rad), math.sin(s.yaw_rad)
+            for sx in (-0.5, 0.5):
+                for sy in (-0.5, 0.5):
+                    for sz in (-0.5, 0.5):
+                        dx, dy, dz = sx * s.size_m[0], sy * s.size_m[1], sz * s.size_m[2]
+                        corners.append(s.center_m + np.array([c * dx - y * dy, y * dx + c * dy, dz]))
+        corners = np.array(corners)
+        lo, hi = corners.min(axis=0) - margin_m, corners.max(axis=0) + margin_m
+    if scene.room is not None:
+        rlo, rhi = np.asarray(scene.room.min_m, float), np.asarray(scene.room.max_m, float)
+        lo = rlo if lo is None else np.maximum(lo, rlo)
+        hi = rhi if hi is None else np.minimum(hi, rhi)
+    if lo is None or np.any(hi <= lo):
+        return None
+    return lo, hi
+
+
+class FusedMethod(Method[FusedState]):
+    name = "fused"
+    summary = "ours: whole-lobe bearing, reference-calibrated timing, path loss and phase, one robust solve"
+    reference = ("this project; lobe fit after Balanis (Antenna Theory §2.5), phase ranging after Zhou & "
+                 "Griffin, IEEE AWPL 2012")
+    Options = FusedOptions
+    options: FusedOptions
+
+    # -------------------------------------------------------------------- per capture
+
+    def prepare(self, capture: Capture, views: dict[str, SpinView]) -> FusedState:
+        """Lobes of every tag of every spin, each spin's calibration on its references, the
+        path loss over all of them and the leave-one-out systematic error (module docstring)."""
+        scene = capture.scene
+        lobes: dict[str, dict[str, TagLobe]] = {}
+        calibration: dict[str, SpinCalibration] = {}
+        for sid, view in views.items():
+            peaks = spin_peaks(view, capture, self.options.peaks)
+            lobes[sid], calibration[sid] = self._spin(view, capture, peaks)
+        pathloss = self._pathloss(views, lobes, calibration, scene)
+        systematic = self._systematic(views, lobes, calibration, scene)
+        state = FusedState(lobes, calibration, pathloss, systematic, scene, volume_bounds(scene))
+        self._state = state  # the placement hooks take no state: this call's, read back there
+        return state
+
+    def _prior_shape(self, antenna: Antenna) -> LobeShape:
+        if antenna.beamwidth_rad is not None:
+            return LobeShape.from_one_way_hpbw(antenna.beamwidth_rad, "scene")
+        return LobeShape.from_one_way_hpbw(math.radians(DEFAULT_ONE_WAY_HPBW_DEG), "default")
+
+    def _lobe_reads(self, view: SpinView, capture: Capture, peak: SpinPeak, epc: str):
+        """(azimuths, RSSI, carriers, guess, times, indices) of a tag's main segment, or None
+        without a §5.2 lobe to start from."""
+        fit = peak.est.fit
+        if fit is None or not fit.block.any():
+            return None
+        idx = view.reads[epc]
+        block = fit.block
+        t = fit.t_s[block]
+        r = fit.rssi_dbm[block]
+        if peak.t_s is not None:
+            lo, hi = fit.window_s
+            t_peak = peak.t_s if lo - 1e-9 <= peak.t_s <= hi + 1e-9 else peak.t_s + fit.turn_s
+        else:  # §5.2 found no maximum: start from the strongest reads of the segment
+            t_peak = float(np.median(t[r >= np.max(r) - 1.0]))
+        az = np.asarray(view.rotation.azimuth_rad(t), dtype=float)
+        guess = float(view.rotation.azimuth_rad(t_peak))
+        ch = capture.reads.channel_mhz[idx][block]
+        return az, r, ch, guess, t, idx[block]
+
+    def _spin(self, view: SpinView, capture: Capture, peaks: dict[str, SpinPeak]
+              ) -> tuple[dict[str, TagLobe], SpinCalibration]:
+        scene, reads = capture.scene, capture.reads
+        inputs = {epc: self._lobe_reads(view, capture, p, epc) for epc, p in peaks.items()}
+        refs = [r for r in scene.references if inputs.get(r.epc) is not None and r.position_m is not None]
+        prior = self._prior_shape(view.antenna)
+        shape = calibrate_shape([inputs[r.epc][:4] for r in refs], prior) if refs else prior
+        lobes: dict[str, TagLobe] = {}
+        for epc, got in inputs.items():
+            note = next(((f, why) for f, why in (peaks[epc].est.fit.notes if peaks[epc].est.fit else ())
+                         if f == "double_lobe"), None)
+            if got is None:
+                lobes[epc] = TagLobe(None, note=note, reads=int(view.reads[epc].size))
+                continue
+            az, r, ch, guess, t, idx = got
+            fit = fit_lobe(az, r, ch, guess, shape)
+            if fit is None:
+                lobes[epc] = TagLobe(None, note=note, reads=int(az.size))
+                continue
+            # progress at the centre: the spin's own, wrapped into [0, 2 pi)
+            progress = float((view.spin.direction * (fit.phi_rad - view.rotation.start_azimuth_rad))
+                             % (2 * math.pi))
+            near = np.abs(az - fit.phi_rad) <= math.radians(self.options.phase_lobe_deg)
+            phases = carrier_phases(reads.phase_rad[idx[near]], reads.channel_mhz[idx[near]])
+            lobes[epc] = TagLobe(fit, progress, phases, note, int(az.size))
+        fitted = [r for r in refs if lobes[r.epc].fit is not None]
+        timing = self._timing(view, fitted, lobes, exclude=None)
+        offsets = self._offsets(view, fitted, lobes)
+        ref_sigma = float(np.median([lobes[r.epc].fit.sigma_db for r in fitted])) if fitted else math.nan
+        return lobes, SpinCalibration(shape, timing, offsets, ref_sigma, [r.epc for r in fitted])
+
+    def _timing(self, view: SpinView, refs: list[Tag], lobes: dict[str, TagLobe], exclude: str | None
+                ) -> SpinTiming:
+        use = [r for r in refs if r.epc != exclude]
+        truth = [self._true_bearing(view.antenna, r) for r in use]
+        return fit_timing(np.array([lobes[r.epc].progress_rad for r in use]),
+                          np.array([float(wrap_pi(b - lobes[r.epc].fit.phi_rad)) for r, b in zip(use, truth,
+                                                                                                   strict=True)]),
+                          np.array([lobes[r.epc].fit.se_rad for r in use]), view.rotation.has_motion,
+                          self.options.speed_prior_frac)
+
+    @staticmethod
+    def _true_bearing(antenna: Antenna, tag: Tag) -> float:
+        d = tag.position_m - antenna.position_m
+        return math.atan2(d[1], d[0])
+
+    @staticmethod
+    def _offsets(view: SpinView, refs: list[Tag], lobes: dict[str, TagLobe]) -> dict[str, CarrierOffsets]:
+        """Each reference's own carrier offsets: pooling them would mix, carrier by carrier,
+        references whose multipath differs, and bend the line a target's phases lie on."""
+        out = {}
+        for r in refs:
+            if lobes[r.epc].phases is not None:
+                got = calibrate_carriers([(lobes[r.epc].phases, reference_distance(view.antenna, r))])
+                if got is not None:
+                    out[r.epc] = got
+        return out
+
+    def _range(self, phases: CarrierPhases | None, offsets: dict[str, CarrierOffsets],
+               exclude: str | None = None) -> tuple[float, float, float, list[PhaseRange]] | None:
+        """A tag's phase range against every reference's offsets (`phase_range`), combined by
+        inverse variance: (distance, its se, the references' spread, the ranges); None when
+        no reference gives one."""
+        if phases is None or not phases.carriers:
+            return None
+        got = [phase_range(phases, off, self.options.max_distance_m, self.options.min_carriers)
+               for epc, off in offsets.items() if epc != exclude]
+        got = [g for g in got if g is not None]
+        if not got:
+            return None
+        d = np.array([g.distance_m for g in got])
+        w = 1.0 / np.array([g.se_m for g in got]) ** 2
+        mean = float(np.sum(w * d) / np.sum(w))
+        se = math.sqrt(1.0 / float(np.sum(w)))
+        spread = float(np.sqrt(np.sum(w * (d - mean) ** 2) / np.sum(w))) if d.size > 1 else 0.0
+        return mean, se, spread, got
+
+    def _pathloss(self, views, lobes, calibration, scene: Scene) -> PatternPathLoss | None:
+        amp, dist, elev, ant = [], [], [], []
+        q = None
+        for sid, view in views.items():
+            cal = calibration[sid]
+            q = cal.shape.q if q is None or cal.shape.source == "references" else q
+            for epc in cal.references:
+                ref = scene.tag(epc)
+                centre = view.antenna.phase_centre_m(self._true_bearing(view.antenna, ref))
+                amp.append(lobes[sid][epc].fit.amplitude_dbm)
+                dist.append(float(np.linalg.norm(ref.position_m - centre)))
+                elev.append(float(pattern_db(np.array(elevation_rad(view.antenna, centre, ref.position_m)),
+                                             cal.shape.q)))
+                ant.append(view.antenna.id)
+        if q is None:
+            return None
+        return fit_pattern_pathloss(amp, dist, elev, ant, q)
+
+    def _systematic(self, views, lobes, calibration, scene: Scene) -> Systematic:
+        """Leave one out: each reference's bearing from the others' timing and its phase range
+        from the others' carrier offsets, against its known bearing and distance."""
+        b_res, b_sd, r_res, r_sd, ranged = [], [], [], [], set()
+        for sid, view in views.items():
+            refs = [scene.tag(e) for e in calibration[sid].references]
+            if len(refs) < 2:
+                continue
+            for r in refs:
+                lobe = lobes[sid][r.epc]
+                timing = self._timing(view, refs, lobes[sid], exclude=r.epc)
+                bearing, se_t = timing.bearing(lobe.fit.phi_rad, lobe.progress_rad)
+                b_res.append(float(wrap_pi(bearing - self._true_bearing(view.antenna, r))))
+                b_sd.append(math.hypot(lobe.fit.se_rad, se_t))
+                got = self._range(lobe.phases, calibration[sid].offsets, exclude=r.epc)
+                if got is not None:
+                    r_res.append(got[0] - reference_distance(view.antenna, r))
+                    r_sd.append(got[1])
+                    ranged.add((sid, r.epc))
+        b, bw = Systematic.excess(b_res, b_sd, len(b_res))
+        r, rw = Systematic.excess(r_res, r_sd, len(ranged))
+        # a reference left out is ranged against k - 1 others, a target against all k: its
+        # share of the references' own errors is smaller by (1 + 1/k) / (1 + 1/(k - 1))
+        k = max((len(calibration[sid].references) for sid in views), default=0)
+        if k >= 2:
+            r *= math.sqrt((1 + 1 / k) / (1 + 1 / (k - 1)))
+        return Systematic(b, r, bw, rw, len(b_res), len(r_res))
+
+    # -------------------------------------------------------------------- per spin
+
+    def observe(self, tag: TagEstimate, target: Tag, view: SpinView, state: FusedState) -> SpinEstimate:
+        """Bearing (lobe fit, reference timing) and phase range of one target in one spin,
+        each with its standard deviation; the boresight RSSI for the path-loss term."""
+        sid = view.spin.id
+        lobe, cal = state.lobes[sid][target.epc], state.calibration[sid]
+        est = SpinEstimate(spin=sid)
+        if lobe.note is not None:
+            tag.flag("double_lobe", f"spin {sid}: {lobe.note[1]}")
+        if lobe.fit is None:
+            tag.flag("too_few_reads", f"spin {sid}: {lobe.reads} reads in the main segment, fewer than "
+                     "a lobe fit needs (5 within its window)")
+            return est
+        fit = lobe.fit
+        bearing, se_timing = cal.timing.bearing(fit.phi_rad, lobe.progress_rad)
+        formal2 = fit.se_rad ** 2 + se_timing ** 2
+        sysm = state.systematic
+        bearing_sd = math.sqrt(formal2 + sysm.bearing_sd_rad ** 2)
+        est.details["bearing_sd_wide_deg"] = math.degrees(math.sqrt(formal2 + (sysm.bearing_sd_rad
+                                                                               * sysm.bearing_widen) ** 2))
+        est.bearing_rad = float(wrap_pi(bearing))
+        est.peak_rssi_dbm = fit.amplitude_dbm
+        est.peak_t_s = float(view.rotation.time_at_progress(lobe.progress_rad))
+        est.details.update(bearing_sd_deg=math.degrees(bearing_sd), lobe_reads=fit.reads,
+                           lobe_sigma_db=fit.sigma_db, lobe_coverage_deg=math.degrees(fit.coverage_rad),
+                           lobe_asymmetry_db=fit.asymmetry_db,
+                           lobe_hpbw_deg=math.degrees(cal.shape.two_way_hpbw_rad),
+                           lobe_shape=cal.shape.source,
+                           timing=cal.timing.source, speed_error=cal.timing.speed_error_frac,
+                           time_offset_deg=math.degrees(cal.timing.offset_rad))
+        self._lobe_flags(tag, sid, fit, cal)
+        if not cal.references:
+            tag.flag("no_time_correction", f"spin {sid}: no reference lobe; nominal timing, default "
+                     "lobe width")
+        # phase range: against each reference's carrier offsets, or one common offset without any
+        offsets = cal.offsets if cal.references else {"": CarrierOffsets.assume_common()}
+        got = self._range(lobe.phases, offsets)
+        if got is not None and not cal.references:
+            tag.flag("phase_uncalibrated", f"spin {sid}: no reference to calibrate the carriers' phase "
+                     "offsets; the reader is taken to have one offset for all")
+        if got is not None:
+            distance, se, spread, ranges = got
+            formal2 = se ** 2 + spread ** 2
+            sd = math.sqrt(formal2 + sysm.range_sd_m ** 2)
+            wide = sysm.range_sd_m * sysm.range_widen
+            est.details["phase_range_sd_wide_m"] = math.sqrt(formal2 + wide ** 2)
+            rejected = sorted({f for g in ranges for f in g.rejected})
+            carriers = max(g.carriers for g in ranges)
+            est.details.update(phase_range_m=distance, phase_range_sd_m=sd, phase_carriers=carriers,
+                               phase_rejected_mhz=rejected, phase_jumps_undone=lobe.phases.jumps,
+                               phase_spread_mhz=max(g.spread_mhz for g in ranges),
+                               phase_reference_spread_m=spread)
+            if len(rejected) > 0.25 * (carriers + len(rejected)):
+                tag.flag("phase_multipath", f"spin {sid}: {len(rejected)} of {carriers + len(rejected)} "
+                         "carriers off the phase line (multipath)")
+        else:
+            n = lobe.phases.carriers if lobe.phases is not None else 0
+            tag.flag("phase_unavailable", f"spin {sid}: {n} carrier(s) with phase near the lobe, no phase "
+                     "range; ranged by the boresight RSSI")
+        return est
+
+    def _lobe_flags(self, tag: TagEstimate, sid: str, fit: LobeFit, cal: SpinCalibration) -> None:
+        half = cal.shape.two_way_hpbw_rad / 2
+        if fit.reads < 10:
+            tag.flag("lobe_sparse", f"spin {sid}: {fit.reads} reads on the lobe")
+        if fit.coverage_rad < 0.5 * half:
+            tag.flag("lobe_one_sided", f"spin {sid}: reads reach {math.degrees(fit.left_rad):.0f}° left and "
+                     f"{math.degrees(fit.right_rad):.0f}° right of the centre, less than half the "
+                     f"half-power half-width ({math.degrees(half):.0f}°) on one side")
+        ref = cal.reference_sigma_db if math.isfinite(cal.reference_sigma_db) else 1.0
+        if fit.sigma_db > max(2.0 * ref, 2.0):
+            tag.flag("lobe_noisy", f"spin {sid}: reads scatter {fit.sigma_db:.1f} dB about the pattern, the "
+                     f"references {ref:.1f} dB")
+        if math.isfinite(fit.asymmetry_db) and abs(fit.asymmetry_db) > max(3.0, 3.0 * ref):
+            side = "right" if fit.asymmetry_db > 0 else "left"
+            tag.flag("lobe_asymmetric", f"spin {sid}: the {side} skirt is {abs(fit.asymmetry_db):.1f} dB "
+                     "above the pattern (shadowing or a reflection near the beam)")
+
+    # -------------------------------------------------------------------- geometry
+
+    def locate_2d(self, tag: TagEstimate, plane: Plane, views: dict[str, SpinView]) -> None:
+        """The joint solve with the tag held to its plane."""
+        self._solve(tag, views, plane)
+
+    def locate_3d(self, tag: TagEstimate, views: dict[str, SpinView]) -> None:
+        """The joint solve in 3-D: two antenna positions at least."""
+        used = {views[sid].antenna.id for sid, e in tag.spins.items() if e.bearing_rad is not None}
+        if len(used) < 2:
+            tag.flag("needs_two_antennas", f"usable spins from {len(used)} antenna position(s)")
+            return
+        self._solve(tag, views, None)
+
+    def _observations(self, tag: TagEstimate, views: dict[str, SpinView]):
+        state: FusedState = self._state
+        obs = []
+        for sid, e in tag.spins.items():
+            if e.bearing_rad is None:
+                continue
+            ant = views[sid].antenna
+            pl = state.pathloss if state.pathloss is not None and ant.id in state.pathloss.p0_dbm else None
+            obs.append((ant, e, pl))
+        return obs
+
+    def _start(self, obs, plane: Plane | None) -> np.ndarray | None:
+        """Where the solve starts: Eq. 15 (generalised) from the spin with a phase range (else
+        the RSSI distance at boresight) on the plane; in 3-D the bearings' crossing at the
+        ranges' heights."""
+        def distance(ant, e, pl):
+            if "phase_range_m" in e.details:
+                return e.details["phase_range_m"]
+            if pl is None:
+                return None
+            return 10 ** ((pl.p0_dbm[ant.id] - e.peak_rssi_dbm) / (10 * pl.exponent))
+
+        ranged = [(a, e, distance(a, e, pl)) for a, e, pl in obs]
+        ranged = [(a, e, d) for a, e, d in ranged if d is not None and 0 < d < self.options.max_distance_m]
+        if not ranged:
+            return None
+        if plane is not None:
+            ant, e, d = max(ranged, key=lambda o: "phase_range_m" in o[1].details)
+            fix = geo.locate_on_plane(ant.phase_centre_m(e.bearing_rad), e.bearing_rad, d, plane,
+                                      self.options.branch)
+            return fix.position_m
+        # 3-D: least-squares crossing of the bearing lines in the horizontal plane
+        rows, rhs = [], []
+        for a, e, _ in ranged:
+            n = np.array([-math.sin(e.bearing_rad), math.cos(e.bearing_rad)])
+            rows.append(n)
+            rhs.append(float(n @ a.position_m[:2]))
+        A, b = np.array(rows), np.array(rhs)
+        if len(rows) >= 2 and abs(np.linalg.det(A.T @ A)) > 1e-6:
+            xy = np.linalg.solve(A.T @ A, A.T @ b)
+        else:
+            a, e, d = ranged[0]
+            xy = a.position_m[:2] + d * np.array([math.cos(e.bearing_rad), math.sin(e.bearing_rad)])
+        sign = -1.0 if self.options.branch == "below" else 1.0
+        zs = [a.position_m[2] + sign * math.sqrt(max(d * d - float(np.sum((xy - a.position_m[:2]) ** 2)),
+                                                     0.0))
+              for a, _, d in ranged]
+        return np.array([xy[0], xy[1], float(np.mean(zs))])
+
+    def _solve(self, tag: TagEstimate, views: dict[str, SpinView], plane: Plane | None) -> None:
+        state: FusedState = self._state
+        obs = self._observations(tag, views)
+        if not obs:
+            return
+        start = self._start(obs, plane)
+        if start is None:
+            tag.flag("reference_missing", "no phase range and no path loss (no reference was read) to give "
+                     "a distance")
+            return
+        normal = None if plane is None else plane.normal / np.linalg.norm(plane.normal)
+
+        def residuals(p, wide=False):
+            out = [] if normal is None else [float(normal @ (p - plane.point_m)) / PLANE_SD_M]
+            for ant, e, pl in obs:
+                c = ant.phase_centre_m(e.bearing_rad)
+                v = p - c
+                rng = float(np.linalg.norm(v))
+                out.append(float(wrap_pi(math.atan2(v[1], v[0]) - e.bearing_rad))
+                           / math.radians(e.details["bearing_sd_wide_deg" if wide else "bearing_sd_deg"]))
+                if "phase_range_m" in e.details:
+                    out.append((rng - e.details["phase_range_m"])
+                               / e.details["phase_range_sd_wide_m" if wide else "phase_range_sd_m"])
+                if pl is not None:
+                    pred = pl.predict_dbm(ant.id, rng, elevation_rad(ant, c, p))
+                    out.append((e.peak_rssi_dbm - pred) / pl.sigma_db)
+            return np.array(out)
+
+        lo, hi = (np.full(3, -np.inf), np.full(3, np.inf)) if state.bounds is None else state.bounds
+        lo, hi = lo.copy(), hi.copy()
+        if plane is None:  # keep to the branch: the problem is mirror-symmetric in the antennas' height
+            heights = [a.position_m[2] for a, _, _ in obs]
+            if self.options.branch == "below":
+                hi[2] = min(hi[2], min(heights))
+            else:
+                lo[2] = max(lo[2], max(heights))
+        if np.any(hi <= lo):
+            lo, hi = np.full(3, -np.inf), np.full(3, np.inf)
+        x0 = np.clip(start, lo + 1e-6, hi - 1e-6)
+        from scipy.optimize import least_squares  # imported here: it costs half a second to load
+
+        sol = least_squares(residuals, x0, bounds=(lo, hi), loss="soft_l1", f_scale=2.0, method="trf")
+        p = sol.x
+        tag.position_m = p
+        dof = sol.fun.size - 3
+        chi2 = float(np.sum(residuals(p) ** 2))
+        birge = max(1.0, 2 * float(sol.cost) / dof) if dof > 0 else 1.0
+        # the covariance with the widened systematic error (Systematic): finite differences
+        # of the residuals, weighted as the robust loss weighed them at the solution
+        base = residuals(p, wide=True)
+        jac = np.column_stack([(residuals(p + h, wide=True) - base) / 1e-6 for h in np.eye(3) * 1e-6])
+        raw = residuals(p)
+        jac = jac * np.sqrt(1.0 / np.sqrt(1.0 + (raw / 2.0) ** 2))[:, None]  # soft-L1 weights, f_scale 2
+        try:
+            cov = np.linalg.inv(jac.T @ jac) * birge
+        except np.linalg.LinAlgError:
+            cov = None
+        if cov is not None and normal is not None:
+            proj = np.eye(3) - np.outer(normal, normal)
+            cov = proj @ cov @ proj
+        tag.covariance_m2 = cov
+        if plane is None and sol.active_mask[2] != 0:
+            tag.flag("height_clamped", f"z held at the {self.options.branch} branch's bound: the bearings "
+                     "and ranges put the tag on the other side of the antennas' height")
+        self._after_solve(tag, obs, p, cov, chi2, dof, state)
+
+    def _after_solve(self, tag, obs, p, cov, chi2, dof, state: FusedState) -> None:
+        """Per-spin distances at the solution, the diagnostics that need it, the quality."""
+        for ant, e, pl in obs:
+            c = ant.phase_centre_m(e.bearing_rad)
+            e.distance_m = float(np.linalg.norm(p - c))
+            if pl is not None:
+                pred = pl.predict_dbm(ant.id, e.distance_m, elevation_rad(ant, c, p))
+                z = (e.peak_rssi_dbm - pred) / pl.sigma_db
+                e.details["rssi_residual_db"] = e.peak_rssi_dbm - pred
+                if "phase_range_m" in e.details and abs(z) > 3.0:
+                    tag.flag("ranges_disagree", f"spin {e.spin}: the boresight RSSI is "
+                             f"{e.peak_rssi_dbm - pred:+.1f} dB off what path loss predicts at the phase "
+                             f"range {e.details['phase_range_m']:.2f} m")
+        sysm = state.systematic
+        if sysm.bearings and (sysm.bearing_sd_rad > math.radians(3.0) or sysm.range_sd_m > 0.3):
+            tag.flag("references_disagree", "located as targets, the references scatter "
+                     f"{math.degrees(sysm.bearing_sd_rad):.1f}° in bearing and "
+                     f"{100 * sysm.range_sd_m:.0f} cm in phase range beyond their fits: check their "
+                     "positions in the scene")
+        if dof > 0 and chi2 / dof > 9.0:
+            tag.flag("fit_inconsistent", f"the spins' bearings and ranges do not meet: chi-square "
+                     f"{chi2:.0f} on {dof} degree(s) of freedom")
+        if cov is not None:
+            dims = 2 if tag.plane is not None else 3
+            major = math.sqrt(max(float(np.linalg.eigvalsh(cov)[-1]), 0.0))
+            state.radius95_m[tag.epc] = major * (2.45 if dims == 2 else 2.8)  # chi-square 95 % radius
+
+    def review(self, tags: list[TagEstimate], state: FusedState) -> None:
+        """``uncertain``: a 95 % radius over twice the capture's median (the tag stands out
+        from its neighbours); then every located tag's quality, in [0, 1]: ``tol^2 / (tol^2
+        + r95^2)`` (``tolerance_m``), times 0.7 per diagnostic flag."""
+        radii = {t.epc: state.radius95_m[t.epc] for t in tags if t.located and t.epc in state.radius95_m}
+        median = float(np.median(list(radii.values()))) if radii else math.nan
+        tol = self.options.tolerance_m
+        for t in tags:
+            if not t.located:
+                continue
+            r95 = radii.get(t.epc, math.nan)
+            if math.isfinite(r95) and r95 > 2.0 * median:
+                t.flag("uncertain", f"95 % error radius {100 * r95:.0f} cm, more than twice the capture's "
+                       f"median {100 * median:.0f} cm")
+            warn = [f for f in t.flags if f != "phase_uncalibrated"]
+            base = 1.0 if not math.isfinite(r95) else tol * tol / (tol * tol + r95 * r95)
+            t.quality = round(base * 0.7 ** len(warn), 3)

@@ -1,0 +1,221 @@
+"""Range from the slope of phase across the hopping carriers, calibrated on the references.
+
+A tag's phase on carrier f is ``4 pi f d / c + theta_reader(f) + theta_tag`` (Shen Eq. 2):
+the reader's offset depends on the carrier (its synthesiser and cables), the tag's on the
+tag. The steps, each a function:
+
+1. `carrier_phases`: per carrier, the reads' phases with the reader's pi ambiguity undone
+   read by read. Real readers report some reads pi off (Impinj, "Low Level User Data
+   Support": "PI radians of ambiguity"; 7 % of a real R420's reads lie more than pi/2
+   from their channel's mean, shared/facts/real-reader-data.md). The doubled phase 2 phi
+   is blind to pi; its mean fixes the carrier's phase up to pi, each read is turned back
+   by pi when it lies on the other side, and the side most reads are on wins.
+2. `calibrate_carriers`: every reference's phases minus ``4 pi f d_r / c`` (its distance
+   is known) leave ``theta_reader(f) + theta_r``; with the tag constants aligned, their
+   circular mean is the reader's offset per carrier, and their disagreement on a carrier
+   (multipath on a reference) down-weights that carrier.
+3. `phase_range`: a target's phases minus those offsets lie on a line in f whose slope is
+   ``4 pi d / c``. A coherent search over d on the doubled phases (no unwrapping, blind to
+   any pi left) finds it, each carrier's pi branch is then set by the line, and an
+   iteratively reweighted fit with Tukey's biweight refines it: a carrier that multipath
+   bent off the line gets weight 0 and is reported as rejected. The standard error comes
+   from the residuals, inflated for their correlation across neighbouring carriers, so it
+   scales with the frequency spread actually read.
+
+Multi-frequency phase ranging: Zhou & Griffin, "Accurate phase-based ranging measurements
+for backscatter RFID tags", IEEE AWPL 11, 2012 (Wang's Eq. 13 is its two-carrier case);
+Tukey's biweight: Beaton & Tukey, Technometrics 16(2), 1974.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .robust import correlation_inflation, mad_sigma
+
+SPEED_OF_LIGHT_M_S = 299_792_458.0
+#: Phase slope per metre and hertz of the round trip (rad / (Hz m)).
+ROUND_TRIP_RAD_PER_HZ_M = 4 * math.pi / SPEED_OF_LIGHT_M_S
+#: Tukey's biweight constant (95 % efficiency at the normal).
+TUKEY_C = 4.685
+#: Floor of one carrier's phase sd (rad): quantisation and the reader's own jitter.
+CARRIER_SD_FLOOR_RAD = 0.03
+
+
+def _wrap(x):
+    return (np.asarray(x) + np.pi) % (2 * np.pi) - np.pi
+
+
+@dataclass
+class CarrierPhases:
+    """One tag's phase per carrier (sorted by frequency), the sd of that mean, reads per
+    carrier, and how many reads had their pi ambiguity undone."""
+
+    f_hz: np.ndarray
+    phase_rad: np.ndarray
+    sd_rad: np.ndarray
+    reads: np.ndarray
+    jumps: int = 0
+
+    @property
+    def carriers(self) -> int:
+        return int(self.f_hz.size)
+
+
+def carrier_phases(phase_rad: np.ndarray, channel_mhz: np.ndarray) -> CarrierPhases:
+    """Step 1 of the module docstring: per-read pi undone, one phase per carrier."""
+    ok = ~np.isnan(phase_rad) & ~np.isnan(channel_mhz)
+    ph, ch = np.asarray(phase_rad)[ok], np.asarray(channel_mhz)[ok]
+    carriers, code = np.unique(ch, return_inverse=True)
+    n = np.bincount(code, minlength=carriers.size).astype(float)
+    z2 = np.zeros(carriers.size, dtype=complex)
+    np.add.at(z2, code, np.exp(2j * ph))
+    half = np.angle(z2) / 2  # the carrier's phase up to pi
+    jumped = np.abs(_wrap(ph - half[code])) > np.pi / 2
+    flips = np.bincount(code, weights=jumped.astype(float), minlength=carriers.size)
+    half = np.where(flips > n / 2, half + np.pi, half)  # most reads are on the true side
+    jumped = np.abs(_wrap(ph - half[code])) > np.pi / 2
+    fixed = np.where(jumped, ph - np.pi, ph)
+    z = np.zeros(carriers.size, dtype=complex)
+    np.add.at(z, code, np.exp(1j * fixed))
+    mean = np.angle(z)
+    dev = _wrap(fixed - mean[code])
+    var = np.bincount(code, weights=dev * dev, minlength=carriers.size) / np.maximum(n - 1, 1)
+    # one read: its sd is the reader's, taken from the tag's other carriers
+    pooled = float(np.sum(dev * dev) / max(float(np.sum(n - 1)), 1.0)) if np.any(n > 1) else 0.1 ** 2
+    var = np.where(n > 1, var, pooled)
+    sd = np.sqrt(np.maximum(var, CARRIER_SD_FLOOR_RAD ** 2) / n)
+    return CarrierPhases(carriers * 1e6, mean, sd, n.astype(int), int(jumped.sum()))
+
+
+@dataclass
+class CarrierOffsets:
+    """The reader's phase offset per carrier (Hz -> rad, up to one common constant), the sd
+    of each, and the references each rests on; ``common`` True when no reference was
+    available and the reader is assumed to have one offset for all carriers."""
+
+    f_hz: np.ndarray
+    offset_rad: np.ndarray
+    sd_rad: np.ndarray
+    references: np.ndarray
+    common: bool = False
+
+    @classmethod
+    def assume_common(cls) -> CarrierOffsets:
+        return cls(np.empty(0), np.empty(0), np.empty(0), np.empty(0, dtype=int), True)
+
+    def lookup(self, f_hz: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Offsets and sds at ``f_hz``, and a mask of the carriers that have one."""
+        if self.common:
+            return np.zeros(f_hz.size), np.zeros(f_hz.size), np.ones(f_hz.size, dtype=bool)
+        idx = np.searchsorted(self.f_hz, f_hz)
+        idx = np.clip(idx, 0, max(self.f_hz.size - 1, 0))
+        have = (self.f_hz.size > 0) & (np.abs(self.f_hz[idx] - f_hz) < 1.0) if self.f_hz.size else \
+            np.zeros(f_hz.size, dtype=bool)
+        return (np.where(have, self.offset_rad[idx] if self.f_hz.size else 0.0, 0.0),
+                np.where(have, self.sd_rad[idx] if self.f_hz.size else 0.0, 0.0), have)
+
+
+def calibrate_carriers(references: list[tuple[CarrierPhases, float]]) -> CarrierOffsets | None:
+    """Step 2 of the module docstring, from (phases, known distance) per reference.
+
+    ``u_r(f) = phi_r(f) - 4 pi f d_r / c = theta(f) + theta_r``: the tag constants theta_r
+    and the offsets theta(f) are found by alternating circular means (three rounds), each
+    carrier's sd from its references' spread about the fit (or, on one reference, its own
+    sd). None without any reference phase."""
+    refs = [(cp, d) for cp, d in references if cp.carriers > 0]
+    if not refs:
+        return None
+    f_all = np.unique(np.concatenate([cp.f_hz for cp, _ in refs]))
+    m = len(refs)
+    U = np.full((m, f_all.size), np.nan)
+    S = np.full((m, f_all.size), np.nan)
+    for i, (cp, d) in enumerate(refs):
+        j = np.searchsorted(f_all, cp.f_hz)
+        U[i, j] = _wrap(cp.phase_rad - ROUND_TRIP_RAD_PER_HZ_M * cp.f_hz * d)
+        S[i, j] = cp.sd_rad
+    have = ~np.isnan(U)
+    Z = np.where(have, np.exp(1j * np.nan_to_num(U)), 0)
+    const = np.zeros(m)
+    for _ in range(3):
+        theta = np.angle(np.sum(Z * np.exp(-1j * const)[:, None], axis=0))
+        const = np.angle(np.sum(Z * np.exp(-1j * theta)[None, :], axis=1))
+    dev = np.where(have, _wrap(U - theta[None, :] - const[:, None]), np.nan)
+    n = have.sum(axis=0)
+    own = np.sqrt(np.nanmean(np.where(have, S * S, np.nan), axis=0) / np.maximum(n, 1))
+    spread = np.sqrt(np.nansum(dev * dev, axis=0) / np.maximum(n - 1, 1) / np.maximum(n, 1))
+    sd = np.where(n > 1, np.maximum(own, spread), own)
+    return CarrierOffsets(f_all, theta, sd, n)
+
+
+@dataclass
+class PhaseRange:
+    """A phase range: distance, its standard error, carriers used and rejected (multipath),
+    the fitted residual scale (rad), and the carriers' frequency spread (MHz)."""
+
+    distance_m: float
+    se_m: float
+    carriers: int
+    rejected: list[float] = field(default_factory=list)
+    sigma_rad: float = 0.0
+    spread_mhz: float = 0.0
+
+
+def phase_range(target: CarrierPhases, offsets: CarrierOffsets, max_distance_m: float = 20.0,
+                min_carriers: int = 5, min_distance_m: float = 0.05) -> PhaseRange | None:
+    """Step 3 of the module docstring. None with fewer than ``min_carriers`` calibrated
+    carriers, or when the carriers span too little of the band for a slope."""
+    off, off_sd, have = offsets.lookup(target.f_hz)
+    if int(have.sum()) < min_carriers:
+        return None
+    f = target.f_hz[have]
+    psi = _wrap(target.phase_rad[have] - off[have])
+    sd = np.hypot(target.sd_rad[have], off_sd[have])
+    x = f - f.mean()
+    sxx = float(np.dot(x, x))
+    if sxx <= 0:
+        return None
+    k = ROUND_TRIP_RAD_PER_HZ_M
+    w0 = 1.0 / sd ** 2
+    # coherent search on the doubled phases: 2 psi = 2 k f d + const, blind to pi
+    z = w0 * np.exp(2j * psi)
+    grid = np.arange(min_distance_m, max_distance_m + 1e-9, 0.05)
+    power = np.abs(np.exp(-2j * k * np.outer(grid, x)) @ z)
+    d = float(grid[int(np.argmax(power))])
+    weights = w0.copy()
+    rejected = np.zeros(f.size, dtype=bool)
+    sigma = 0.0
+    line = np.zeros(f.size)
+    for _ in range(6):
+        res = _wrap(psi - k * d * x)
+        res = _wrap(res - np.angle(np.sum(weights * np.exp(1j * res))))
+        res = _wrap(2 * res) / 2  # each carrier's pi branch, set by the line
+        b = float(np.sum(weights * res) / np.sum(weights))
+        slope = float(np.sum(weights * x * (res - b)) / max(float(np.sum(weights * x * x)), 1e-30))
+        d += slope / k
+        line = res - b - slope * x
+        sigma = max(mad_sigma(line / sd) , 0.5)
+        u = line / (sd * sigma * TUKEY_C)
+        tukey = np.where(np.abs(u) < 1, (1 - u * u) ** 2, 0.0)
+        rejected = tukey == 0
+        weights = w0 * tukey
+        if int((~rejected).sum()) < min_carriers:
+            return None
+    kept = ~rejected
+    xw = x[kept] - np.sum(weights[kept] * x[kept]) / np.sum(weights[kept])
+    info = float(np.sum(weights[kept] * xw * xw))
+    chi2 = float(np.sum(weights[kept] * line[kept] ** 2)) / max(int(kept.sum()) - 2, 1)
+    order = np.argsort(f[kept])
+    inflate = correlation_inflation(line[kept][order])
+    se = math.sqrt(max(chi2, 1.0) / max(info, 1e-30) * inflate) / k
+    if not min_distance_m <= d <= max_distance_m:
+        return None
+    return PhaseRange(d, se, int(kept.sum()), [float(v) / 1e6 for v in f[rejected]],
+                      float(np.sqrt(np.mean(line[kept] ** 2))), float((f.max() - f.min()) / 1e6))
+
+
+__all__ = ["CarrierOffsets", "CarrierPhases", "PhaseRange", "ROUND_TRIP_RAD_PER_HZ_M", "SPEED_OF_LIGHT_M_S",
+           "calibrate_carriers", "carrier_phases", "phase_range"]

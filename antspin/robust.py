@@ -1,0 +1,41 @@
+"""Robust statistics the estimators share: a noise scale that outliers do not move, Huber
+weights for iteratively reweighted least squares, and the variance inflation of serially
+correlated residuals."""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Huber's tuning constant: 95 % efficiency at the normal (Huber, "Robust Statistics", 1981).
+HUBER_K = 1.345
+
+
+def mad_sigma(resid: np.ndarray, floor: float = 1e-9) -> float:
+    """Normal-consistent median absolute deviation of ``resid`` about its median."""
+    r = np.asarray(resid, dtype=float)
+    if r.size == 0:
+        return floor
+    return max(1.4826 * float(np.median(np.abs(r - np.median(r)))), floor)
+
+
+def huber_weights(resid: np.ndarray, sigma: float, k: float = HUBER_K) -> np.ndarray:
+    """IRLS weights of Huber's loss: 1 inside ``k sigma``, ``k sigma / |r|`` beyond."""
+    a = np.abs(np.asarray(resid, dtype=float)) / max(sigma, 1e-12)
+    return np.where(a <= k, 1.0, k / np.maximum(a, 1e-12))
+
+
+def correlation_inflation(resid: np.ndarray) -> float:
+    """How much serially correlated residuals inflate a least-squares variance: slow
+    fading and multipath ripple make neighbouring reads err together, so n reads carry
+    the information of n (1 - rho) / (1 + rho) independent ones (AR(1), rho the lag-1
+    autocorrelation of the residuals in time order; e.g. Bayley & Hammersley, JRSS Suppl.
+    8(2), 1946, on the effective number of observations)."""
+    resid = np.asarray(resid, dtype=float)
+    if resid.size < 3:
+        return 1.0
+    rho = float(np.dot(resid[1:], resid[:-1]) / max(float(np.dot(resid, resid)), 1e-12))
+    rho = min(max(rho, 0.0), 0.95)
+    return (1 + rho) / (1 - rho)
+
+
+__all__ = ["HUBER_K", "correlation_inflation", "huber_weights", "mad_sigma"]
