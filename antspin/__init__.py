@@ -54,8 +54,11 @@ def read_capture(path: str | Path) -> Capture:
     return read(path)
 
 
-def locate(capture_or_path: Capture | str | Path, method: str = "paper", **options: Any) -> Estimates:
+def locate(capture_or_path: Capture | str | Path, method: str = "fused", **options: Any) -> Estimates:
     """Locate every target tag of a capture (a `Capture`, or a capture folder's path).
+
+    ``method`` defaults to `antspin.methods.DEFAULT_METHOD` (spelled out here, so that
+    importing antspin stays light).
 
     ``method`` is a registry name (`methods`); ``options`` are that method's options, as
     the method's ``Options`` dataclass names them (e.g. ``paper``: ``branch``,

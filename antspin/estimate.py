@@ -57,7 +57,7 @@ FLAGS = {
     "ranges_disagree": "the boresight RSSI and the phase range disagree beyond their errors",
     "references_disagree": "the references, located as targets, miss their positions beyond their fits",
     "fit_inconsistent": "the spins' bearings and ranges do not meet at one point",
-    "uncertain": "the 95 % error radius is over twice the median of the capture's tags",
+    "uncertain": "the 95 % error radius is over twice the median of the capture's tags, or over half a metre",
     # Raised on located tags by the plausibility check every method ends with
     # (`antspin.plausibility`); the position is kept where it was estimated.
     "below_floor": "the position is below the floor, where no tag can be",
@@ -84,6 +84,11 @@ class SpinEstimate:
     fit: PeakFit | None = None
     details: dict[str, Any] = field(default_factory=dict)  # method-specific numbers
     flags: list[str] = field(default_factory=list)
+    #: the RSSI model a method fitted where it is not §5.2's parabola (`fit`): times on the
+    #: capture clock (unwrapped like the fit's), RSSI, and its name, for the viewers
+    model_t_s: np.ndarray | None = None
+    model_dbm: np.ndarray | None = None
+    model_label: str | None = None
 
 
 @dataclass

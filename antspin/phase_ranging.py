@@ -165,9 +165,12 @@ class PhaseRange:
 
 
 def phase_range(target: CarrierPhases, offsets: CarrierOffsets, max_distance_m: float = 20.0,
-                min_carriers: int = 5, min_distance_m: float = 0.05) -> PhaseRange | None:
-    """Step 3 of the module docstring. None with fewer than ``min_carriers`` calibrated
-    carriers, or when the carriers span too little of the band for a slope."""
+                min_carriers: int = 5, min_distance_m: float = 0.05,
+                carrier_weight: np.ndarray | None = None) -> PhaseRange | None:
+    """Step 3 of the module docstring. ``carrier_weight`` (aligned with ``target.f_hz``)
+    scales each carrier's weight (e.g. down for a faded carrier). None with fewer than
+    ``min_carriers`` calibrated carriers, or when the carriers span too little of the band
+    for a slope."""
     off, off_sd, have = offsets.lookup(target.f_hz)
     if int(have.sum()) < min_carriers:
         return None
@@ -180,6 +183,8 @@ def phase_range(target: CarrierPhases, offsets: CarrierOffsets, max_distance_m: 
         return None
     k = ROUND_TRIP_RAD_PER_HZ_M
     w0 = 1.0 / sd ** 2
+    if carrier_weight is not None:
+        w0 = w0 * np.asarray(carrier_weight, dtype=float)[have]
     # coherent search on the doubled phases: 2 psi = 2 k f d + const, blind to pi
     z = w0 * np.exp(2j * psi)
     grid = np.arange(min_distance_m, max_distance_m + 1e-9, 0.05)

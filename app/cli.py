@@ -26,7 +26,7 @@ from pathlib import Path
 from antspin import __version__
 from antspin.capture import CaptureError, read_capture
 from antspin.estimate import Estimates
-from antspin.methods import METHODS, get_method
+from antspin.methods import DEFAULT_METHOD, METHODS, get_method
 from app.viewer.model import summary_line
 
 
@@ -203,7 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     loc = sub.add_parser("locate", help="locate the tags of a capture")
     loc.add_argument("capture", type=Path, help="capture folder (capture.json + reads.csv)")
-    loc.add_argument("--method", default="paper", choices=list(METHODS),
+    loc.add_argument("--method", default=DEFAULT_METHOD, choices=list(METHODS),
                      help="localization method (default: paper)")
     loc.add_argument("--json", metavar="FILE|-", help="write estimates JSON (- for stdout)")
     loc.add_argument("--csv", metavar="FILE", help="write estimates CSV")

@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 from antspin.devices import READER_SCHEMES, ROTATOR_SCHEMES, DeviceError
+from antspin.methods import DEFAULT_METHOD
 
 
 def register(sub) -> None:
@@ -32,7 +33,8 @@ def register(sub) -> None:
                     help=f"{'; '.join(ROTATOR_SCHEMES)} (once, or once per antenna as A=grbl:...)")
     sp.add_argument("--scene", required=True, help="scene file or name: antennas, spins, tags")
     sp.add_argument("--out", required=True, type=Path, help="capture folder to write")
-    sp.add_argument("--method", default="paper", help="localization method (default: paper)")
+    sp.add_argument("--method", default=DEFAULT_METHOD,
+                    help=f"localization method (default: {DEFAULT_METHOD})")
     sp.add_argument("--tx-power", type=float, metavar="DBM", help="reader transmit power")
     sp.add_argument("--speed", type=float, metavar="DEG_PER_S",
                     help="turn at this speed (default: the scene's spins'; a timed table: its own)")

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import difflib
-import math
 import re
 import sys
 import textwrap
@@ -148,7 +147,7 @@ SCENES = {
     "dense-shelf": ("dense-shelf (6 cm pitch, 6°/s)", "paper"),
     "wang-room": ("wang-room (Wang §IV; `wang`)", "wang"),
 }
-OURS = "multichannel"
+OURS = "fused"
 POSITION, BEARING, DISTANCE = "Position error (cm)", "Bearing error (deg)", "Distance error (cm)"
 RANDOMISED = "Randomised physics"
 
@@ -172,6 +171,15 @@ def _paper_figures(r: Reports) -> dict[tuple[str, str], str]:
     return out
 
 
+def _bound_row(r: Reports, scene: str, method: str, world: str) -> dict[str, str]:
+    return r.stress.row("Flags and the bound", scene, method, world)
+
+
+#: issue 11's targets: `fused` mean error at most this share of `paper`'s, per scene
+TARGET_MEAN = {"paper-2d": 0.4, "paper-3d": 0.4, "courier-room": 0.35, "dense-shelf": 0.5}
+TARGET_P90 = 0.5
+
+
 def section_accuracy(r: Reports) -> str:
     shen = r.accuracy.row(BEARING, "paper-2d", "paper")
     nominal_deg, shen_deg = num(shen["mean"]), num(shen["paper mean"])
@@ -186,36 +194,45 @@ def section_accuracy(r: Reports) -> str:
              f"{randomised_deg:.2f}° in the randomised family (`reports/accuracy.md`, \"Bearing error "
              "(deg)\"; `reports/stress.md`)."),
         "",
-        para("Mean / p90 position error of located targets, nominal beside randomised: the rows of "
+        para("Mean / p90 position error of located targets, nominal (n) and randomised (r): the rows of "
              "`reports/accuracy.md` (\"Position error (cm)\", with the papers' own figures from its "
-             "*paper* columns) and of `reports/stress.md`. Ours is in bold where it beats the baseline "
-             "in the same world."),
+             "*paper* columns) and of `reports/stress.md` (\"Randomised physics\"). *Bound*: the RMS "
+             "Cramér–Rao bound of the targets' positions beside `fused`'s RMS error (`reports/stress.md`, "
+             "\"Flags and the bound\"). Ours is in bold where it beats `paper` in the same world."),
         "",
-        "| scene | `paper` nominal | `paper` randomised | **`multichannel` (ours)** nominal "
-        "| **ours** randomised | reported in the paper |",
-        "|---|---:|---:|---:|---:|---|",
+        "| scene | `paper` n | `paper` r | `wang` n | `wang` r | **`fused` (ours)** n | **ours** r "
+        "| bound n / r (ours RMS) | reported in the paper |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for scene, (label, base) in SCENES.items():
         cells = []
-        for method in (base, OURS):
+        for method in ("paper", "wang", OURS):
             nominal = r.accuracy.row(POSITION, scene, method)
             randomised = _stress_row(r, scene, method)
-            if "no references" in randomised["located / lobe read"]:
-                cells += ["no references", "no references"]
+            if "no references" in randomised["located / lobe read"] or nominal["mean"] == "–":
+                why = "no references" if "no references" in randomised["located / lobe read"] else "–"
+                cells += [why, why]
                 continue
             n = (num(nominal["mean"]), num(nominal["p90"]))
             mean, _, p90 = parts(randomised["position mean / median / p90 cm"])
-            cells += [f"{n[0]:.1f} / {n[1]:.1f} cm", f"{mean:.1f} / {p90:.1f} cm"]
-        if cells[2] != "no references":  # ours in bold where it beats the baseline
-            for k in (2, 3):
-                if num(cells[k]) < num(cells[k - 2]):
+            cells += [f"{n[0]:.1f} / {n[1]:.1f}", f"{mean:.1f} / {p90:.1f}"]
+        if cells[4] not in ("no references", "–") and cells[0] not in ("no references", "–"):
+            for k in (4, 5):
+                if num(cells[k]) < num(cells[k - 4]):
                     cells[k] = f"**{cells[k]}**"
+        bn, br = _bound_row(r, scene, OURS, "nominal"), _bound_row(r, scene, OURS, "randomised")
+        if bn["RMS bound cm"] == "–":
+            cells.append("–")
+        else:
+            cells.append(f"{bn['RMS bound cm']} / {br['RMS bound cm']} ({bn['RMS error cm']} / "
+                         f"{br['RMS error cm']})")
         ref = r.accuracy.row(POSITION, scene, base)
         said = [f"{num(ref[k]):.1f} cm {name}" for k, name in
                 (("paper mean", "mean"), ("paper p90", "p90"), ("paper max", "max")) if ref[k] != "–"]
         source = sources.get((scene, base), "")
-        cells.append(", ".join(said) + f" ({source})" if said else "–")
+        cells.append(", ".join(said) + f" ({source}{'' if base == 'paper' else ', `wang`'})" if said else "–")
         out.append(f"| {label} | " + " | ".join(cells) + " |")
+    out += ["", "All figures in cm."]
     return "\n".join(out) + "\n"
 
 
@@ -225,78 +242,66 @@ def section_stress(r: Reports) -> str:
     crashes = int(r.stress.line(r"^Crashes: (\d+)\.")[1])
     shares = {(s, m): num(_stress_row(r, s, m)["located / lobe read"].split("(")[1])
               for s in scenes for m in ("paper", OURS)}
-    claim(min(shares.values()) >= 99.95, "paper and ours locate 100 % of the targets whose lobe was read")
     claim(crashes == 0, "no method crashed")
-    aoa = _stress_row(r, "paper-3d", "paper-3d-aoa")["located / lobe read"]
-    aoa_share = num(aoa.split("(")[1])
     bearings = {(s, m): parts(_stress_row(r, s, m)["bearing mean / median / p90 deg"])[0]
                 for s in scenes for m in ("paper", OURS)}
-    b = r.stress.line(r"^Bearing of `paper` on paper-2d: ([\d.]+)° mean in the randomised worlds "
-                      r"\(per world: ([\d.]+)–([\d.]+)°\) against ([\d.]+)° nominal and ([\d.]+)° measured "
-                      r"by Shen et al\. \(§6\.2\); (\d+) % of the randomised spins are within Shen's mean\.")
-    world_lo, shen = float(b[2]), float(b[5])
-    where = (f"below the mildest of the {worlds} worlds ({world_lo:.2f}°)" if shen < world_lo
-             else f"within the family's per-world range ({b[2]}–{b[3]}°)")
+    claim(all(bearings[(s, OURS)] < bearings[(s, "paper")] for s in scenes),
+          "the whole-lobe fit gives a better bearing than the parabola on every scene")
 
-    def pos(s: str, m: str) -> float:
-        return parts(_stress_row(r, s, m)["position mean / median / p90 cm"])[0]
+    def stat(s: str, m: str, world: str, k: int) -> float:
+        if world == "randomised":
+            return parts(_stress_row(r, s, m)["position mean / median / p90 cm"])[k]
+        row = r.accuracy.row(POSITION, s, m)
+        return num(row["mean"] if k == 0 else row["p90"])
 
-    def rng(s: str, m: str) -> float:
-        return parts(_stress_row(r, s, m)["distance mean / median / p90 cm"])[0]
-
-    flat = "paper-2d"
-    claim(pos(flat, OURS) > pos(flat, "paper"),
-          "ours does not beat the paper in 2-D in the randomised worlds")
-    others = [s for s in scenes if s != flat]
-    better = {s: 100 * (1 - pos(s, OURS) / pos(s, "paper")) for s in others}
-    claim(min(better.values()) > 0,
-          "ours is better than the paper in 3-D, the courier room and the dense shelf")
-    claim(rng(flat, OURS) >= 0.95 * rng(flat, "paper"), "ours' ranges are no better than RSSI's on paper-2d")
-    nominal_ours = num(r.accuracy.row(POSITION, flat, OURS)["mean"])
-    ratio = pos(flat, OURS) / nominal_ours
+    ratios, misses = [], []
+    for s in scenes:
+        for world in ("nominal", "randomised"):
+            mean = stat(s, OURS, world, 0) / stat(s, "paper", world, 0)
+            p90 = stat(s, OURS, world, 2) / stat(s, "paper", world, 2)
+            ratios.append(f"{s} {world} {mean:.2f} / {p90:.2f}")
+            if mean > TARGET_MEAN[s]:
+                misses.append(f"the mean on {s} {world} ({mean:.2f}, target {TARGET_MEAN[s]:.2f})")
+            if p90 > TARGET_P90:
+                misses.append(f"the p90 on {s} {world} ({p90:.2f}, target {TARGET_P90:.2f})")
     inside = {s: num(_stress_row(r, s, OURS)["inside 95 % ellipse"]) for s in scenes}
-    claim(all(88 <= v <= 98 for v in inside.values()),
-          "the covariances are honest on the family (the 95 % ellipse holds close to 95 %)")
-    honest = r.accuracy.table("Are the covariances honest?")
-    nominal_inside = {row[0]: num(row[3]) for row in honest[1:] if row[1].strip("`") == OURS}
-    wide = {s: v for s, v in nominal_inside.items() if v >= 95}
-    narrow = {s: v for s, v in nominal_inside.items() if v < 95}
-    claim(bool(wide), "in the nominal world the covariances are conservative")
-    except_ = (", except " + ", ".join(f"{x} ({v:.1f} %)" for x, v in narrow.items())) if narrow else ""
-    names = {"paper-3d": "3-D", "courier-room": "the courier room", "dense-shelf": "the dense shelf"}
-    better_in = [f"{names.get(x, x)} ({better[x]:.0f} %)" for x in others]
-    # the two-way cos^q lobe of width W (cos^q(W/2) = 1/2) at the parabola's +-15 deg
-    widths = (55.0, 75.0)  # docs/simulator.md, "Randomised physics": two-way beamwidths
-    q = [math.log(0.5) / math.log(math.cos(math.radians(w / 2))) for w in widths]
-    drop = [-10 * k * math.log10(math.cos(math.radians(15))) for k in q]
+    flags = {s: _bound_row(r, s, OURS, "randomised") for s in scenes}
+    eff = {s: _bound_row(r, s, OURS, w)["efficiency"] for s in scenes for w in ("randomised",)}
+    multi = {s: parts(_stress_row(r, s, "multichannel")["position mean / median / p90 cm"])[0]
+             for s in scenes}
     lines = [
         para(f"In the randomised worlds ({worlds * len(scenes)} worlds with references: {len(scenes)} "
              f"scenes × {worlds}, `reports/stress.md`):"),
-        bullet("**Nothing is lost to a fragile fit.** `paper` and `multichannel` locate 100 % of the "
-               f"targets whose lobe was read, on all {len(scenes)} scenes with references. No method "
-               f"crashed (\"Crashes: {crashes}.\"). (`paper-3d-aoa` locates {aoa_share:.0f} %, "
-               f"{aoa.split(' (')[0]}: §5.6 idea 1 cannot place tags in line with both antennas, and flags "
-               "them `rays_parallel`.)"),
-        bullet(f"**Bearing is {min(bearings.values()):.1f}–{max(bearings.values()):.1f}° mean for `paper` "
-               f"and ours** (paper-2d `paper`: {b[1]}°, {b[2]}–{b[3]}° per world). Shen's {shen:.2f}° is "
-               f"{where}; {b[6]} % of the randomised spins are within it. The paper's ±15° parabola sees "
-               f"under 1 dB of a {widths[0]:.0f}–{widths[1]:.0f}° beam's curvature (a two-way cos^q lobe "
-               f"of that width falls {drop[1]:.2f}–{drop[0]:.2f} dB at ±15°), the size of the family's "
-               "slow fading and multipath ripple (issue 11 fits the whole lobe instead)."),
-        bullet("**Ours no longer collapses on real-reader phase, but it does not beat the paper in 2-D "
-               f"there**: {pos(flat, OURS):.1f} cm against {pos(flat, 'paper'):.1f} cm on {flat}, while it "
-               f"is {min(better.values()):.0f}–{max(better.values()):.0f} % better in "
-               + ", ".join(better_in[:-1]) + f" and {better_in[-1]}. Its ranges ({rng(flat, OURS):.1f} cm "
-               f"mean on {flat}) are no better than RSSI's ({rng(flat, 'paper'):.1f} cm) once diffuse "
-               "multipath bends the phase across the band; the nominal world, with no diffuse multipath, "
-               f"makes it look {ratio:.1f}× better ({nominal_ours:.1f} cm) than the randomised worlds do."),
-        bullet("**Its covariances are honest on the family**: the 95 % ellipse holds "
-               f"{min(inside.values()):.1f}–{max(inside.values()):.1f} % of the errors ("
-               + ", ".join(f"{x} {v:.1f} %" for x, v in inside.items()) + "). They are widened by what "
-               "the capture's own references show (each reference located against the others), by "
-               "correlated fit residuals and by the flatness of the fitted peak. In the nominal world "
-               f"they are conservative ({min(wide.values()):.1f}–{max(wide.values()):.1f} % inside)"
-               f"{except_} (`reports/accuracy.md`, \"Are the covariances honest?\")."),
+        bullet("**Nothing is lost to a fragile fit.** Of the targets whose lobe was read, `paper` locates "
+               + ", ".join(f"{shares[(s, 'paper')]:.1f} %" for s in scenes) + " and `fused` "
+               + ", ".join(f"{shares[(s, OURS)]:.1f} %" for s in scenes) + f" ({', '.join(scenes)}). No "
+               f"method crashed (\"Crashes: {crashes}.\")."),
+        bullet("**The whole lobe gives the bearing.** `fused` fits the two-way pattern to every read of "
+               "the main lobe, its width calibrated on the references, with the references' start offset "
+               "and speed error removed: "
+               + ", ".join(f"{bearings[(s, OURS)]:.2f}°" for s in scenes) + " mean against `paper`'s "
+               + ", ".join(f"{bearings[(s, 'paper')]:.2f}°" for s in scenes) + f" ({', '.join(scenes)})."),
+        bullet("**Against issue 11's targets** (`fused` / `paper`, mean / p90; targets: mean ≤ 0.4 on "
+               "paper-2d and paper-3d, ≤ 0.35 in the courier room, ≤ 0.5 on the dense shelf, p90 ≤ 0.5): "
+               + "; ".join(ratios) + ". "
+               + ("Every target is met." if not misses else "Missed: " + "; ".join(misses) + ".")),
+        bullet("**Covariances on the family**: the 95 % ellipse holds "
+               + ", ".join(f"{s} {v:.1f} %" for s, v in inside.items()) + " of `fused`'s errors."),
+        bullet("**Flags**, randomised worlds (of targets whose error exceeds 3× the median, the share "
+               "flagged; of unflagged targets, the share exceeding it; targets: ≥ 80 % and < 5 %): "
+               + "; ".join(f"{s} {f['recall']}, {f['missed']} ({f['flags']} flagged)"
+                           for s, f in flags.items())
+               + ". The flags do not yet find the worst tags: the diagnostics (lobe coverage, scatter, "
+               "asymmetry, carriers off the phase line, RSSI against phase, a fit that does not close, a "
+               "wide ellipse) miss most of the large errors, which come from multipath that leaves the "
+               "lobe and the phase line smooth."),
+        bullet("**Efficiency** (Cramér–Rao bound / RMS error, randomised): "
+               + ", ".join(f"{s} {v}" for s, v in eff.items()) + ". The bound assumes no multipath and "
+               "known carrier offsets, timing and pattern; the gap is mostly multipath on the phase "
+               "ranges, which in a vertical shelf's plane sets the height."),
+        bullet("`multichannel`, our first estimator (lobe peak of the paper, phase slope), is kept for "
+               "comparison: " + ", ".join(f"{s} {v:.1f} cm" for s, v in multi.items())
+               + " mean, randomised."),
     ]
     return "\n".join(lines) + "\n"
 
@@ -443,7 +448,9 @@ def section_speed(r: Reports) -> str:
     rows = [("write capture", step("write capture")), ("load capture", step("load capture")),
             (f"load capture, {step('load capture, 1,002,000 reads')['step'].split(', ')[1]}",
              step("load capture, 1,002,000 reads"))]
-    for m in ("paper", "paper-3d-aoa", "paper-3d-sphere", "wang", "multichannel"):
+    for m in ("paper", "paper-3d-aoa", "paper-3d-sphere", "wang", "multichannel", "fused"):
+        if m == "fused" and not any(row and row[0] == "locate `fused`" for row in t.table("Throughput")):
+            continue  # the throughput report predates it
         label = f"locate `{m}`" + (" (ours)" if m == OURS else "")
         rows.append((label, step(f"locate `{m}`")))
     total, flushed = v.row("Rerun logging", "total"), v.row("Rerun logging", "total+flush")

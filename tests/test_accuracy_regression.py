@@ -59,7 +59,7 @@ REPORT = Path(__file__).resolve().parents[1] / "reports" / "accuracy.md"
 
 #: methods per scene (the README's accuracy table); seeds per scene (the report's are 0-9)
 METHODS = {"wang-room": ("wang",)}
-DEFAULT_METHODS = ("paper", "multichannel")
+DEFAULT_METHODS = ("paper", "fused")
 SEEDS = {"courier-room": 5, "paper-2d": 5}
 DEFAULT_SEEDS = 10
 

@@ -9,6 +9,7 @@ import pytest
 import synthetic as S
 
 from antspin.capture import write_capture
+from antspin.methods import DEFAULT_METHOD
 from app.cli import main
 
 
@@ -17,8 +18,18 @@ def cap(tmp_path_factory):
     return write_capture(tmp_path_factory.mktemp("cli") / "cap", S.capture(S.scene_2d(side_tags=True)))
 
 
+def test_locate_defaults_to_fused(cap, tmp_path, capsys):
+    assert main(["locate", str(cap), "--json", str(tmp_path / "e.json")]) == 0
+    assert "27 located, 0 not located" in capsys.readouterr().out
+    doc = json.loads((tmp_path / "e.json").read_text())
+    assert doc["method"] == DEFAULT_METHOD == "fused"
+    assert all(0.0 <= t["quality"] <= 1.0 for t in doc["tags"])
+
+
 def test_locate_prints_table_and_writes_json_and_csv(cap, tmp_path, capsys):
-    assert main(["locate", str(cap), "--json", str(tmp_path / "e.json"), "--csv",
+    # the synthetic world is the paper's own model (RSSI a function of distance only), so
+    # the paper's method recovers it exactly
+    assert main(["locate", str(cap), "--method", "paper", "--json", str(tmp_path / "e.json"), "--csv",
                  str(tmp_path / "e.csv")]) == 0
     out = capsys.readouterr().out
     assert "EPC" in out and "err cm" in out and "27 located, 0 not located" in out

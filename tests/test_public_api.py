@@ -34,12 +34,12 @@ def test_read_capture_is_the_readers():
 
 
 def test_locate_a_path_or_a_capture_with_options():
-    from antspin.methods import get_method
+    from antspin.methods import DEFAULT_METHOD, get_method
 
     capture = antspin.read_capture(SAMPLE)
     est = antspin.locate(SAMPLE)  # the default method, from a path
-    assert isinstance(est, antspin.Estimates) and est.method == "paper"
-    assert _positions(est) == _positions(get_method("paper").locate(capture))
+    assert isinstance(est, antspin.Estimates) and est.method == DEFAULT_METHOD
+    assert _positions(est) == _positions(get_method(DEFAULT_METHOD).locate(capture))
     assert len(est.tags) == sum(t.role == "target" for t in capture.scene.tags)
     alone = antspin.locate(capture, method="paper", fallback=False, branch="below")
     assert alone.options["fallback"] is False

@@ -295,7 +295,7 @@ def test_a_live_spin_boxes_its_implausible_tags_as_a_recording_does(tmp_path):
     rec = rv.new_recording()
     path = tmp_path / "replay.rrd"
     rec.save(str(path))
-    spin = replay(capture, speed=math.inf)
+    spin = replay(capture, method="paper", speed=math.inf)  # the paper's method leaves some implausible
     log_live(rec, spin, flush_every_s=math.inf)
     rec.flush()
     rec.disconnect()

@@ -93,7 +93,8 @@ def test_click_a_tag_shows_its_trace(studio, capture_dir, page):
     plot = studio.g_plot
     assert plot.visible
     labels = [s["label"] for s in plot.series]
-    assert labels[:1] == ["t (s)"] and {"reads", "in window", "denoised", "parabola", "peak"} <= set(labels)
+    # the default method, fused, draws the antenna pattern it fitted; the paper its window and parabola
+    assert labels[:1] == ["t (s)"] and {"reads", "pattern fit", "peak"} <= set(labels)
     x = np.asarray(plot.data[0])
     assert np.all(np.diff(x) >= 0) and len(plot.data) == len(plot.series)
     peak = np.asarray(plot.data[labels.index("peak")])

@@ -16,6 +16,7 @@ from contextlib import contextmanager
 from typing import Any
 
 from .base import Method
+from .fused import FusedMethod
 from .multichannel import MultichannelMethod
 from .paper import PaperAoA3D, PaperMethod, PaperSphere3D
 from .wang import WangMethod
@@ -23,6 +24,11 @@ from .wang import WangMethod
 #: Every method, by its registry name. Change it with `register` / `unregister`, which
 #: check what they are given; the command line builds its choices from it when it parses.
 METHODS: dict[str, type[Method[Any]]] = {}
+
+#: The method `locate`, the viewers, the studio and `make demo` use unless told otherwise:
+#: ours, since it beats the papers' on the nominal and the randomised benches
+#: (reports/accuracy.md, reports/stress.md).
+DEFAULT_METHOD = "fused"
 
 #: The loop every method runs, which no method may replace (`Method`'s docstring).
 _TEMPLATE = ("locate", "estimate", "place")
@@ -76,9 +82,9 @@ def get_method(name: str, **options: Any) -> Method[Any]:
     return cls(**options)
 
 
-_BUILT_IN = (PaperMethod, PaperAoA3D, PaperSphere3D, WangMethod, MultichannelMethod)
+_BUILT_IN = (PaperMethod, PaperAoA3D, PaperSphere3D, WangMethod, MultichannelMethod, FusedMethod)
 for _cls in _BUILT_IN:
     register(_cls)
 del _cls
 
-__all__ = ["METHODS", "Method", "get_method", "register", "registered", "unregister"]
+__all__ = ["DEFAULT_METHOD", "METHODS", "Method", "get_method", "register", "registered", "unregister"]

@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.special import stdtrit
+from scipy.stats import chi2 as chi2_dist
 
 from .. import geometry as geo
 from ..capture import Capture
@@ -65,6 +66,8 @@ from .steps import SpinPeak, reference_distance, spin_peaks
 #: One-way half-power beamwidth assumed for the lobe shape when neither the scene's
 #: antenna nor any reference gives one: a 9 dBic UHF panel's (e.g. Laird S9028PCL, 70°).
 DEFAULT_ONE_WAY_HPBW_DEG = 70.0
+#: dB of carrier fade that divides a carrier's phase weight by 10 (0: no fade weighting)
+FADE_WEIGHT_DB = 5.0
 #: sd of the plane constraint (m): tight, but keeps the problem smooth.
 PLANE_SD_M = 1e-3
 
@@ -75,13 +78,16 @@ class FusedOptions(MethodOptions):
     phase range needs. ``max_distance_m``: the farthest a passive tag is ranged.
     ``phase_lobe_deg``: half-width of the lobe whose reads give a tag's phases.
     ``speed_prior_frac``: prior sd of the turntable's speed error. ``tolerance_m``: the 95 %
-    radius beyond which a tag is flagged ``uncertain`` and its quality drops (a shelf slot)."""
+    radius at which a tag's quality halves (a shelf slot). ``uncertain_m``: the 95 % radius
+    beyond which a tag is flagged ``uncertain`` whatever its neighbours (half a metre is no
+    longer a shelf position)."""
 
     min_carriers: int = 5
     max_distance_m: float = 20.0
     phase_lobe_deg: float = 30.0
     speed_prior_frac: float = 0.01
     tolerance_m: float = 0.15
+    uncertain_m: float = 0.5
 
 
 @dataclass
@@ -283,13 +289,21 @@ class FusedMethod(Method[FusedState]):
         return out
 
     def _range(self, phases: CarrierPhases | None, offsets: dict[str, CarrierOffsets],
-               exclude: str | None = None) -> tuple[float, float, float, list[PhaseRange]] | None:
+               exclude: str | None = None, fit: LobeFit | None = None
+               ) -> tuple[float, float, float, list[PhaseRange]] | None:
         """A tag's phase range against every reference's offsets (`phase_range`), combined by
         inverse variance: (distance, its se, the references' spread, the ranges); None when
         no reference gives one."""
         if phases is None or not phases.carriers:
             return None
-        got = [phase_range(phases, off, self.options.max_distance_m, self.options.min_carriers)
+        weight = None
+        if fit is not None and FADE_WEIGHT_DB:
+            # a carrier in a multipath fade (its RSSI offset below the others) has its phase
+            # pulled furthest by the paths that cancel it: it counts less
+            a = np.array([fit.carrier_offsets_db.get(f / 1e6, 0.0) for f in phases.f_hz])
+            weight = 10 ** (np.clip(a, -12.0, 0.0) / FADE_WEIGHT_DB)
+        got = [phase_range(phases, off, self.options.max_distance_m, self.options.min_carriers,
+                           carrier_weight=weight)
                for epc, off in offsets.items() if epc != exclude]
         got = [g for g in got if g is not None]
         if not got:
@@ -333,7 +347,7 @@ class FusedMethod(Method[FusedState]):
                 bearing, se_t = timing.bearing(lobe.fit.phi_rad, lobe.progress_rad)
                 b_res.append(float(wrap_pi(bearing - self._true_bearing(view.antenna, r))))
                 b_sd.append(math.hypot(lobe.fit.se_rad, se_t))
-                got = self._range(lobe.phases, calibration[sid].offsets, exclude=r.epc)
+                got = self._range(lobe.phases, calibration[sid].offsets, exclude=r.epc, fit=lobe.fit)
                 if got is not None:
                     r_res.append(got[0] - reference_distance(view.antenna, r))
                     r_sd.append(got[1])
@@ -371,6 +385,15 @@ class FusedMethod(Method[FusedState]):
         est.bearing_rad = float(wrap_pi(bearing))
         est.peak_rssi_dbm = fit.amplitude_dbm
         est.peak_t_s = float(view.rotation.time_at_progress(lobe.progress_rad))
+        # the fitted pattern over the lobe, for the viewers' traces (carrier offsets average 0)
+        # (in the reads' unwrapped frame: a lobe across a 360-degree spin's start runs past its end)
+        psi = fit.phi_rad + np.linspace(-1.0, 1.0, 61) * cal.shape.half_window_rad
+        progress = view.spin.direction * (psi - view.rotation.start_azimuth_rad)
+        est.model_t_s = np.asarray(view.rotation.time_at_progress(progress), dtype=float)
+        est.model_dbm = fit.amplitude_dbm + pattern_db(psi - fit.phi_rad, cal.shape.q)
+        est.model_label = "pattern fit"
+        est.details["time_correction_s"] = float(wrap_pi(bearing - fit.phi_rad)) * view.spin.direction \
+            / view.spin.rate_rad_s
         est.details.update(bearing_sd_deg=math.degrees(bearing_sd), lobe_reads=fit.reads,
                            lobe_sigma_db=fit.sigma_db, lobe_coverage_deg=math.degrees(fit.coverage_rad),
                            lobe_asymmetry_db=fit.asymmetry_db,
@@ -384,7 +407,7 @@ class FusedMethod(Method[FusedState]):
                      "lobe width")
         # phase range: against each reference's carrier offsets, or one common offset without any
         offsets = cal.offsets if cal.references else {"": CarrierOffsets.assume_common()}
-        got = self._range(lobe.phases, offsets)
+        got = self._range(lobe.phases, offsets, fit=fit)
         if got is not None and not cal.references:
             tag.flag("phase_uncalibrated", f"spin {sid}: no reference to calibrate the carriers' phase "
                      "offsets; the reader is taken to have one offset for all")
@@ -519,12 +542,16 @@ class FusedMethod(Method[FusedState]):
 
         lo, hi = (np.full(3, -np.inf), np.full(3, np.inf)) if state.bounds is None else state.bounds
         lo, hi = lo.copy(), hi.copy()
-        if plane is None:  # keep to the branch: the problem is mirror-symmetric in the antennas' height
-            heights = [a.position_m[2] for a, _, _ in obs]
-            if self.options.branch == "below":
-                hi[2] = min(hi[2], min(heights))
-            else:
-                lo[2] = max(lo[2], max(heights))
+        # keep to the branch: a range and a bearing leave two heights mirrored in the antennas'
+        # (on a vertical plane too), and ``branch`` says which side the tags are on
+        heights = [a.position_m[2] for a, _, _ in obs]
+        branch_lo, branch_hi = lo.copy(), hi.copy()
+        if self.options.branch == "below":
+            branch_hi[2] = min(hi[2], min(heights))
+        else:
+            branch_lo[2] = max(lo[2], max(heights))
+        if np.all(branch_hi > branch_lo):
+            lo, hi = branch_lo, branch_hi
         if np.any(hi <= lo):
             lo, hi = np.full(3, -np.inf), np.full(3, np.inf)
         x0 = np.clip(start, lo + 1e-6, hi - 1e-6)
@@ -550,9 +577,10 @@ class FusedMethod(Method[FusedState]):
             proj = np.eye(3) - np.outer(normal, normal)
             cov = proj @ cov @ proj
         tag.covariance_m2 = cov
-        if plane is None and sol.active_mask[2] != 0:
-            tag.flag("height_clamped", f"z held at the {self.options.branch} branch's bound: the bearings "
-                     "and ranges put the tag on the other side of the antennas' height")
+        at_branch = abs(p[2] - (min(heights) if self.options.branch == "below" else max(heights))) < 1e-3
+        if sol.active_mask[2] != 0 and at_branch:
+            tag.flag("height_clamped", f"z held at the {self.options.branch} branch's bound, the antennas' "
+                     "height: the range is too short for the bearing to reach the tag's side of it")
         self._after_solve(tag, obs, p, cov, chi2, dof, state)
 
     def _after_solve(self, tag, obs, p, cov, chi2, dof, state: FusedState) -> None:
@@ -574,7 +602,7 @@ class FusedMethod(Method[FusedState]):
                      f"{math.degrees(sysm.bearing_sd_rad):.1f}° in bearing and "
                      f"{100 * sysm.range_sd_m:.0f} cm in phase range beyond their fits: check their "
                      "positions in the scene")
-        if dof > 0 and chi2 / dof > 9.0:
+        if dof > 0 and chi2_dist.sf(chi2, dof) < 0.01:
             tag.flag("fit_inconsistent", f"the spins' bearings and ranges do not meet: chi-square "
                      f"{chi2:.0f} on {dof} degree(s) of freedom")
         if cov is not None:
@@ -584,8 +612,8 @@ class FusedMethod(Method[FusedState]):
 
     def review(self, tags: list[TagEstimate], state: FusedState) -> None:
         """``uncertain``: a 95 % radius over twice the capture's median (the tag stands out
-        from its neighbours); then every located tag's quality, in [0, 1]: ``tol^2 / (tol^2
-        + r95^2)`` (``tolerance_m``), times 0.7 per diagnostic flag."""
+        from its neighbours) or over ``uncertain_m``; then every located tag's quality, in
+        [0, 1]: ``tol^2 / (tol^2 + r95^2)`` (``tolerance_m``), times 0.7 per flag."""
         radii = {t.epc: state.radius95_m[t.epc] for t in tags if t.located and t.epc in state.radius95_m}
         median = float(np.median(list(radii.values()))) if radii else math.nan
         tol = self.options.tolerance_m
@@ -596,6 +624,9 @@ class FusedMethod(Method[FusedState]):
             if math.isfinite(r95) and r95 > 2.0 * median:
                 t.flag("uncertain", f"95 % error radius {100 * r95:.0f} cm, more than twice the capture's "
                        f"median {100 * median:.0f} cm")
+            elif math.isfinite(r95) and r95 > self.options.uncertain_m:
+                t.flag("uncertain", f"95 % error radius {100 * r95:.0f} cm, more than "
+                       f"{100 * self.options.uncertain_m:.0f} cm")
             warn = [f for f in t.flags if f != "phase_uncalibrated"]
             base = 1.0 if not math.isfinite(r95) else tol * tol / (tol * tol + r95 * r95)
             t.quality = round(base * 0.7 ** len(warn), 3)

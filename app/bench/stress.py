@@ -27,6 +27,7 @@ from antspin.methods import METHODS, get_method
 from antspin.rotation import wrap_pi
 from antspin.scene import Scene
 from antspin.sim import SimParams, load_scene, simulate
+from antspin.sim.bound import rms_bound_m
 from antspin.sim.family import draw_world
 from antspin.sim.turntable import TrueRotation
 
@@ -73,6 +74,34 @@ class StressErrors(Errors):
     lobe_located: int = 0
     crashes: list[str] = dataclasses.field(default_factory=list)
     per_world_bearing: list[float] = dataclasses.field(default_factory=list)  # mean deg per world
+    # per located target: its error, whether it carries a flag, its CRB (RMS m; NaN: unbounded)
+    flagged: list[tuple[float, bool]] = dataclasses.field(default_factory=list)
+    bound_m: list[tuple[float, float]] = dataclasses.field(default_factory=list)  # (error, bound)
+
+    def add_flags_and_bounds(self, est, bounds: dict[str, float]) -> None:
+        for t in est.tags:
+            if t.located and t.error_m is not None:
+                self.flagged.append((t.error_m, bool(t.flags)))
+                self.bound_m.append((t.error_m, bounds.get(t.epc, math.nan)))
+
+    def flag_scores(self) -> dict[str, float]:
+        """Of the located targets: the flagged share; of those whose error exceeds 3x the
+        median, the share flagged (recall); of the unflagged, the share exceeding it."""
+        if not self.flagged:
+            return dict(flagged=math.nan, recall=math.nan, missed=math.nan, bad=0)
+        e = np.array([x for x, _ in self.flagged])
+        f = np.array([y for _, y in self.flagged])
+        bad = e > 3 * np.median(e)
+        return dict(flagged=float(f.mean()), recall=float(f[bad].mean()) if bad.any() else math.nan,
+                    missed=float(bad[~f].mean()) if (~f).any() else math.nan, bad=int(bad.sum()))
+
+    def efficiency(self) -> tuple[float, float, float]:
+        """(RMS error, RMS bound, bound / error) over the located targets with a bound."""
+        pairs = np.array([(e, b) for e, b in self.bound_m if math.isfinite(b)])
+        if pairs.size == 0:
+            return math.nan, math.nan, math.nan
+        err, bound = math.sqrt(float(np.mean(pairs[:, 0] ** 2))), math.sqrt(float(np.mean(pairs[:, 1] ** 2)))
+        return err, bound, bound / err
 
     def add_lobes(self, est, lobes: set[str]) -> None:
         for t in est.tags:
@@ -95,6 +124,10 @@ def run_world(scene: Scene, params: SimParams, seed: int, methods: list[str],
               out: dict[str, StressErrors]) -> None:
     capture = simulate(scene, params, seed=seed)
     lobes = lobe_read(capture)
+    bounds = {}
+    for t in capture.scene.targets:
+        b = rms_bound_m(capture, params, t) if t.position_m is not None else None
+        bounds[t.epc] = math.nan if b is None else b
     for m in methods:
         try:
             est = get_method(m).locate(capture)
@@ -104,6 +137,7 @@ def run_world(scene: Scene, params: SimParams, seed: int, methods: list[str],
         before = len(out[m].bearing_deg)
         out[m].add(capture, est)
         out[m].add_lobes(est, lobes)
+        out[m].add_flags_and_bounds(est, bounds)
         if len(out[m].bearing_deg) > before:
             out[m].per_world_bearing.append(float(np.mean(out[m].bearing_deg[before:])))
 
@@ -170,6 +204,24 @@ def stress_markdown(result: dict[tuple[str, str], dict[str, StressErrors]], seed
             f"{triple(r.bearing_deg, _deg)} | {mean(n.bearing_deg, _deg)} | "
             f"{triple(r.distance_m, _cm)} | {mean(n.distance_m, _cm)} | "
             f"{_pct(r.coverage95())} | {_pct(n.coverage95())} |")
+    lines += ["", f"{heading}# Flags and the bound", "",
+              "*Flags*: of the located targets, the share carrying any flag; *recall*: of those whose "
+              "error exceeds 3× the scene's median, the share flagged (aim ≥ 80 %); *missed*: of the "
+              "unflagged, the share whose error exceeds it (aim < 5 %). *Bound*: the Cramér–Rao bound "
+              "of each target's position under the simulator's noise model (`antspin.sim.bound`: an "
+              "idealised receiver, no multipath), RMS over the located targets, beside the RMS error "
+              "achieved; *efficiency* = bound / error (1 is the best an unbiased estimator can do).", "",
+              "| scene | method | world | flags | recall | missed | RMS error cm | RMS bound cm | "
+              "efficiency |",
+              "|---|---|---|---:|---:|---:|---:|---:|---:|"]
+    for (s, m), per in result.items():
+        for w in ("nominal", "randomised"):
+            e = per[w]
+            fs = e.flag_scores()
+            err, bound, eff = e.efficiency()
+            lines.append(f"| {s} | `{m}` | {w} | {_pct(fs['flagged'])} | {_pct(fs['recall'])} "
+                         f"({fs['bad']}) | {_pct(fs['missed'])} | {_cm(err)} | {_cm(bound)} | "
+                         f"{'–' if not math.isfinite(eff) else f'{eff:.2f}'} |")
     bearing = {w: stats(result[("paper-2d", "paper")][w].bearing_deg)
                for w in ("nominal", "randomised")} if ("paper-2d", "paper") in result else None
     if bearing:

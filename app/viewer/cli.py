@@ -29,6 +29,8 @@ import sys
 import time
 from pathlib import Path
 
+from antspin.methods import DEFAULT_METHOD
+
 DEFAULT_CONNECT = "rerun+http://127.0.0.1:9876/proxy"
 LIVE_SPEED = 8.0  # x real time: a live spin shown in a viewer
 
@@ -46,7 +48,7 @@ def register(subparsers) -> None:
         description="Show a capture and its estimates in Rerun, or spin a scene file live.")
     view.add_argument("capture", type=Path,
                       help="capture folder, or a scene .json to spin live (simulated)")
-    view.add_argument("--method", default="paper", choices=_methods(),
+    view.add_argument("--method", default=DEFAULT_METHOD, choices=_methods(),
                       help="localization method (default: paper)")
     view.add_argument("--tag", metavar="EPC",
                       help="whose trace the default layout shows (default: the worst-located tag)")
@@ -75,7 +77,7 @@ def register(subparsers) -> None:
     src = studio.add_mutually_exclusive_group()
     src.add_argument("--capture", type=Path, help="open this capture folder")
     src.add_argument("--scene", type=Path, help="open this scene file (default: assets/scenes/paper-2d.json)")
-    studio.add_argument("--method", default="paper", choices=_methods())
+    studio.add_argument("--method", default=DEFAULT_METHOD, choices=_methods())
     studio.add_argument("--data", type=Path, action="append", metavar="DIR",
                         help="a folder the studio may open and save in (repeatable; default: the "
                              "project's captures/ and assets/scenes/)")
@@ -243,7 +245,7 @@ if __name__ == "__main__":
     raise SystemExit(main())
 
 
-def show_live(timeline, batches, method: str = "paper") -> None:
+def show_live(timeline, batches, method: str = DEFAULT_METHOD) -> None:
     """Show a live spin from devices in Rerun as it turns: ``timeline`` is the scene with
     its spins on the capture clock, ``batches`` the reads as they are recorded. A native
     viewer where there is a display, else the web viewer on 127.0.0.1 (address printed)."""

@@ -22,6 +22,7 @@ import numpy as np
 
 from antspin.capture import Capture
 from antspin.estimate import Estimates, TagEstimate
+from antspin.methods import DEFAULT_METHOD
 from antspin.reads import Reads
 from antspin.rotation import Rotation
 from antspin.scene import Scene
@@ -45,7 +46,7 @@ class LiveSpin:
     scene: Scene
     params: object = None
     seed: int | None = 0
-    method: str = "paper"
+    method: str = DEFAULT_METHOD
     speed: float = 1.0
     batch_s: float = 0.1
     stop: threading.Event = field(default_factory=threading.Event)
@@ -131,7 +132,8 @@ def replay_batches(capture: Capture, batch_s: float = 0.1) -> Iterator[Reads]:
         yield reads.take(slice(int(a), int(b)))
 
 
-def replay(capture: Capture, method: str = "paper", speed: float = 1.0, batch_s: float = 0.1) -> LiveSpin:
+def replay(capture: Capture, method: str = DEFAULT_METHOD, speed: float = 1.0, batch_s: float = 0.1
+           ) -> LiveSpin:
     """A `LiveSpin` that streams a recorded capture instead of simulating."""
     return LiveSpin(capture.scene, None, method=method, speed=speed, batch_s=batch_s,
                     source=replay_batches(capture, batch_s), motion=capture.motion)

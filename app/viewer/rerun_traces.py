@@ -48,6 +48,7 @@ def trace_styles() -> dict[str, SeriesStyle]:
         "fit": rr.SeriesLines(names=["wavelet-denoised", "fitted parabola"], colors=[c["denoised"], c["fit"]],
                               widths=[2.0, 3.0]),
         "parabola": rr.SeriesLines(names="fitted parabola", colors=[c["fit"]], widths=3.0),
+        "pattern fit": rr.SeriesLines(names="fitted antenna pattern (fused)", colors=[c["fit"]], widths=3.0),
         "peak": rr.SeriesPoints(names="peak (red), Eq. 9 corrected (green), θ_max (yellow)",
                                 markers="diamond", marker_sizes=8.0),
         "window": rr.SeriesLines(names="§5.2 window", colors=[c["window"]], widths=1.5),
@@ -76,7 +77,7 @@ def log_trace(rec, tr: model.Trace, styles: dict | None = None, chan: ChannelCol
         batch.add(f"{base}/fit", tr.denoised_t_s, np.stack([tr.denoised_dbm, tr.fit_on_denoised_dbm], 1),
                   style=styles["fit"])
     elif tr.fit_t_s.size:
-        batch.add(f"{base}/fit", tr.fit_t_s, tr.fit_dbm, style=styles["parabola"])
+        batch.add(f"{base}/fit", tr.fit_t_s, tr.fit_dbm, style=styles.get(tr.fit_label, styles["parabola"]))
     y_hi = float(np.max(tr.rssi_dbm)) + 1.0
     marks = []
     if tr.peak is not None:

@@ -48,6 +48,7 @@ class Trace:
     focus_s: tuple[float, float] | None = None  # where the plot should look (window or block)
     y_range_dbm: tuple[float, float] | None = None  # RSSI range there, with headroom for a legend
     fit_on_denoised_dbm: np.ndarray | None = None  # the parabola at denoised_t_s
+    fit_label: str = "parabola"  # what fit_t_s/fit_dbm is: §5.2's parabola or a method's model
 
     @property
     def span_s(self) -> tuple[float, float]:
@@ -140,6 +141,8 @@ def spin_trace(capture: Capture, tag: TagEstimate, est: SpinEstimate, reads_idx:
         peak = None
         if est.peak_t_s is not None and est.peak_rssi_dbm is not None:
             peak = (float(est.peak_t_s), float(est.peak_rssi_dbm))
+        if est.model_t_s is not None and est.model_dbm is not None and est.model_t_s.size:
+            fit_t, fit_y = _pieces(np.asarray(est.model_t_s, float), np.asarray(est.model_dbm, float), wrap)
     t = wrap(t_u)
     corrected = None
     if peak is not None and "time_correction_s" in est.details:
@@ -179,7 +182,7 @@ def spin_trace(capture: Capture, tag: TagEstimate, est: SpinEstimate, reads_idx:
     return Trace(tag.epc, est.spin, np.asarray(t, float), np.asarray(rssi, float), np.asarray(kept, bool),
                  np.asarray(block, bool), dn_t, dn_y, fit_t, fit_y, win_t, win_y, peak, corrected,
                  np.asarray(phase, float), np.asarray(chan, float), zone, zone_t, zone_y, theta_max, flag,
-                 focus, y_range, fit_dn)
+                 focus, y_range, fit_dn, est.model_label or "parabola")
 
 
 def spin_read_index(capture: Capture) -> dict[tuple[str, str], np.ndarray]:

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from antspin.capture import Capture, read_capture
 from antspin.estimate import Estimates
-from antspin.methods import get_method
+from antspin.methods import DEFAULT_METHOD, get_method
 from antspin.scene import Scene
 
 from .. import model
@@ -30,7 +30,7 @@ from .texts import TAG_HINT
 class Studio(DataPanel, MethodPanel, LayersPanel, EditPanel, TagPanel, ExportPanel, LiveSpins, SceneView):
     """The studio's state and its Viser server; each panel's behaviour is in its own module."""
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 8080, *, method: str = "paper",
+    def __init__(self, host: str = "127.0.0.1", port: int = 8080, *, method: str = DEFAULT_METHOD,
                  data: list[Path] | None = None, work: Path | None = None, token: bool | str | None = None,
                  verbose: bool = False):
         import viser

@@ -4,13 +4,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from antspin.methods import DEFAULT_METHOD
+
 from ..folders import default_data
 from ..guard import is_loopback
 from .core import Studio
 
 
 def serve(host: str = "127.0.0.1", port: int = 8080, capture: str | None = None, scene: str | None = None,
-          method: str = "paper", data: list[Path] | None = None, work: Path | None = None,
+          method: str = DEFAULT_METHOD, data: list[Path] | None = None, work: Path | None = None,
           token: bool | str | None = None) -> int:
     """Run the studio until Ctrl-C (or SIGTERM, handled alike). A capture or scene named on the
     command line adds its folder to the data folders (the user chose it)."""

@@ -84,7 +84,7 @@ class TagPanel:
             ("reads", tr.t_s[~tr.kept], tr.rssi_dbm[~tr.kept], c["rssi"], "points", 3),
             ("in window", tr.t_s[tr.kept], tr.rssi_dbm[tr.kept], c["kept"], "points", 4),
             ("denoised", tr.denoised_t_s, tr.denoised_dbm, c["denoised"], "line", 2),
-            ("parabola", tr.fit_t_s, tr.fit_dbm, c["fit"], "line", 3),
+            (tr.fit_label, tr.fit_t_s, tr.fit_dbm, c["fit"], "line", 3),
             ("window", tr.window_t_s, tr.window_dbm, c["window"], "line", 1.5),
         ]
         if tr.zone_t_s is not None:
