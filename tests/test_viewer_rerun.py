@@ -407,11 +407,16 @@ def test_spawned_viewer_binds_loopback(tmp_path):
 
 
 def test_uncertainty_ellipsoids(tmp_path):
-    # the math: principal axes and 2-sigma half sizes of a rotated covariance
+    # the math: principal axes and 95 % half sizes of a rotated covariance, on a plane (2 dof:
+    # sqrt(chi2.ppf(0.95, 2)) = 2.448 sigmas) and in 3-D (2.796)
+    from antspin.estimate import TagEstimate
+
     rot = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
     cov = rot @ np.diag([0.01**2, 0.03**2, 0.0]) @ rot.T
-    half, quat = rv.uncertainty_ellipsoids(cov[None])
-    assert sorted(half[0]) == pytest.approx([0.002, 0.02, 0.06])
+    half, quat = rv.uncertainty_ellipsoids([TagEstimate("E1", covariance_m2=cov, plane="P")])
+    assert sorted(half[0]) == pytest.approx([0.002, 0.02448, 0.07343], rel=1e-3)
+    half3, _ = rv.uncertainty_ellipsoids([TagEstimate("E1", covariance_m2=cov)])
+    assert max(half3[0]) == pytest.approx(0.03 * 2.7955, rel=1e-3)
     from scipy.spatial.transform import Rotation
 
     axes = Rotation.from_quat(quat[0]).as_matrix()

@@ -38,14 +38,18 @@ QUALITY = {
     "good": ((46, 204, 113), f"error < {GOOD_M * 100:.0f} cm"),
     "fair": ((241, 196, 15), f"error {GOOD_M * 100:.0f}-{FAIR_M * 100:.0f} cm"),
     "poor": ((231, 76, 60), f"error > {FAIR_M * 100:.0f} cm"),
-    "ok": ((26, 188, 156), "located, no ground truth, no flags"),
-    "flagged": ((230, 126, 34), "located with flags, no ground truth"),
+    "ok": ((26, 188, 156), "located, no ground truth, no flags (or quality >= 0.5)"),
+    "flagged": ((230, 126, 34), "located with flags, no ground truth (or quality 0.1-0.5)"),
+    "doubtful": ((192, 57, 43), "located, no ground truth, quality < 0.1: do not trust it"),
     "failed": ((160, 60, 60), "not located"),
     # Not a class `quality` returns: an implausible tag keeps its quality colour and is
     # outlined in this one.
     "implausible": ((255, 0, 255), "implausible: below the floor, outside the scene or a clamped "
                                    "height (drawn where estimated)"),
 }
+#: Quality scores (`TagEstimate.quality`, 0-1) at which a tag without ground truth is drawn
+#: ok, flagged or doubtful
+QUALITY_OK, QUALITY_DOUBTFUL = 0.5, 0.1
 #: The outline colour of a located tag whose position is implausible
 #: (`antspin.estimate.TagEstimate.implausible`; the flags are `antspin.estimate.IMPLAUSIBLE`).
 IMPLAUSIBLE = QUALITY["implausible"][0]
@@ -168,7 +172,29 @@ def quality(tag: TagEstimate) -> str:
     err = tag.error_m
     if err is not None:
         return "good" if err < GOOD_M else ("fair" if err < FAIR_M else "poor")
+    if tag.quality is not None:  # the method scored itself (fused): trust the score
+        if tag.quality >= QUALITY_OK:
+            return "ok"
+        return "flagged" if tag.quality >= QUALITY_DOUBTFUL else "doubtful"
     return "flagged" if tag.flags else "ok"
+
+
+#: Standard deviations along each principal axis that hold 95 % of a Gaussian error:
+#: sqrt(chi-square 95 % quantile) with 2 degrees of freedom (a tag on its plane), 3 in 3-D.
+SIGMAS_95 = {2: 2.4477, 3: 2.7955}
+
+
+def ellipsoids_95(tags: list[TagEstimate], min_half_m: float = 0.002) -> tuple[np.ndarray, np.ndarray]:
+    """Each tag's 95 % error ellipsoid (tags with a covariance): half-sizes along the
+    principal axes (at least ``min_half_m``, so a flat 2-D covariance shows as a disc) and
+    the axes as rotation matrices (columns, right-handed), (n, 3) and (n, 3, 3)."""
+    cov = np.array([t.covariance_m2 for t in tags], dtype=float).reshape(-1, 3, 3)
+    values, vectors = np.linalg.eigh((cov + np.swapaxes(cov, 1, 2)) / 2)
+    sig = np.array([SIGMAS_95[2 if t.plane is not None else 3] for t in tags])[:, None]
+    half = np.maximum(sig * np.sqrt(np.clip(values, 0.0, None)), min_half_m)
+    flip = np.linalg.det(vectors) < 0
+    vectors[flip, :, 0] *= -1
+    return half, vectors
 
 
 def quality_color(tag: TagEstimate) -> tuple[int, int, int]:
@@ -283,6 +309,12 @@ def tag_report(tag: TagEstimate, method: str = "", pending: bool = False) -> str
              f"{' · method ' + method if method else ''} · {state}", "",
              f"- estimate: {_vec_cm(tag.position_m)}", f"- truth: {_vec_cm(tag.truth_m)}",
              f"- error: {_cm(tag.error_m)}"]
+    if tag.quality is not None:
+        lines.append(f"- quality: {tag.quality:.2f} (the method's own score, 0-1)")
+    if tag.covariance_m2 is not None:
+        half, _ = ellipsoids_95([tag])
+        axes = " × ".join(f"{200 * h:.0f}" for h in sorted(half[0], reverse=True))
+        lines.append(f"- 95 % ellipsoid: {axes} cm")
     for code in tag.flags:
         lines.append(f"- ⚠ `{code}`: {tag.reasons.get(code, '')}")
     for sid, s in tag.spins.items():

@@ -14,7 +14,7 @@ import time
 import numpy as np
 
 from antspin.capture import Capture
-from antspin.estimate import Estimates
+from antspin.estimate import Estimates, TagEstimate
 from antspin.plausibility import PlausibleVolume
 from antspin.scene import Scene
 
@@ -244,21 +244,16 @@ def log_implausible(rec, scene: Scene, tags_in_order, steps: np.ndarray, counts:
                 albedo_factor=rgba32((255, 255, 255), SEE_THROUGH_ALPHA)), static=True)
 
 
-def uncertainty_ellipsoids(covariances: np.ndarray, sigmas: float = 2.0, min_half_m: float = 0.002
-                           ) -> tuple[np.ndarray, np.ndarray]:
-    """Half-sizes (``sigmas`` standard deviations along each principal axis, at least
-    ``min_half_m`` so a flat 2-D covariance still shows as a disc) and xyzw quaternions."""
+def uncertainty_ellipsoids(tags: list[TagEstimate]) -> tuple[np.ndarray, np.ndarray]:
+    """Half-sizes of each tag's 95 % ellipsoid (`model.ellipsoids_95`) and xyzw quaternions."""
     from scipy.spatial.transform import Rotation
 
-    values, vectors = np.linalg.eigh((covariances + np.swapaxes(covariances, 1, 2)) / 2)
-    half = np.maximum(sigmas * np.sqrt(np.clip(values, 0.0, None)), min_half_m)
-    flip = np.linalg.det(vectors) < 0
-    vectors[flip, :, 0] *= -1  # a proper rotation
-    return half.astype(np.float32), Rotation.from_matrix(vectors).as_quat().astype(np.float32)
+    half, axes = model.ellipsoids_95(tags)
+    return half.astype(np.float32), Rotation.from_matrix(axes).as_quat().astype(np.float32)
 
 
 def log_uncertainty(rec, tags_in_order, steps: np.ndarray, counts: np.ndarray) -> None:
-    """``world/tags/uncertainty``: the 2-sigma ellipsoid of each located tag that has a
+    """``world/tags/uncertainty``: the 95 % ellipsoid of each located tag that has a
     covariance, appearing with the tag (same snapshots as ``world/tags/located``)."""
     import rerun as rr
 
@@ -266,7 +261,7 @@ def log_uncertainty(rec, tags_in_order, steps: np.ndarray, counts: np.ndarray) -
     if not has:
         return
     centres = np.array([tags_in_order[k].position_m for k in has], dtype=np.float32)
-    half, quat = uncertainty_ellipsoids(np.array([tags_in_order[k].covariance_m2 for k in has]))
+    half, quat = uncertainty_ellipsoids([tags_in_order[k] for k in has])
     n = np.searchsorted(np.array(has), counts, side="left")
     idx = np.concatenate([np.arange(c) for c in n])
     cols = rr.Ellipsoids3D.columns(centers=centres[idx], half_sizes=half[idx], quaternions=quat[idx])

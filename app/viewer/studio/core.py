@@ -54,7 +54,7 @@ class Studio(DataPanel, MethodPanel, LayersPanel, EditPanel, TagPanel, ExportPan
         self.estimates: Estimates | None = None
         self.selected: str | None = None
         self.layers = {"shelves": True, "truth": True, "rays": True, "beam": True, "errors": True,
-                       "labels": True}
+                       "uncertainty": True, "labels": True}
         self.picks: dict[str, list[str]] = {}  # batched node name -> EPC per instance
         self.nodes: dict[str, object] = {}
         self.gizmos: dict[str, object] = {}

@@ -1,4 +1,4 @@
-"""The Layers panel: shelves, truth, rays, beam, errors and labels on or off."""
+"""The Layers panel: shelves, truth, rays, beam, errors, 95 % ellipsoids and labels on or off."""
 
 from __future__ import annotations
 
@@ -15,7 +15,8 @@ class LayersPanel:
     def set_layer(self, layer: str, on: bool) -> None:
         self.layers[layer] = bool(on)
         prefixes = {"shelves": ["/shelves/"], "truth": ["/tags/truth"], "rays": ["/rays"],
-                    "beam": ["/beam"], "errors": ["/errors"], "labels": ["/labels/"]}[layer]
+                    "beam": ["/beam"], "errors": ["/errors"], "labels": ["/labels/"],
+                    "uncertainty": ["/tags/uncertainty"]}[layer]
         for name, node in self.nodes.items():
             if any(name.startswith(p) or name.endswith(p) for p in prefixes):
                 node.visible = bool(on)

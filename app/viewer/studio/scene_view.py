@@ -136,7 +136,7 @@ class SceneView:
     def draw_estimates(self) -> None:
         """Located tags (clickable, coloured by quality), failed tags, error lines, bearing rays."""
         for prefix in ("/tags/located", "/tags/failed", "/tags/implausible", "/labels/implausible", "/errors",
-                       "/rays"):
+                       "/rays", "/tags/uncertainty"):
             self._remove(prefix)
         est, s = self.estimates, self.server.scene
         if est is None or self.capture is None:
@@ -156,12 +156,29 @@ class SceneView:
                 "/errors", pts, np.tile(np.array(model.ERROR_LINE, np.uint8), (len(err), 2, 1)),
                 thickness=2.5, thickness_units="screen", visible=self.layers["errors"])
         self._draw_implausible([t for t in located if t.implausible])
+        self._draw_uncertainty([t for t in located if t.covariance_m2 is not None])
         rays = model.bearing_rays(self.capture, est, include_references=False)
         if rays.strips:
             pts = np.array(rays.strips, dtype=np.float32)
             self.nodes["/rays"] = s.add_line_segments(
                 "/rays", pts, np.tile(np.array(model.RAY, np.uint8), (len(pts), 2, 1)),
                 thickness=1.5, thickness_units="screen", visible=self.layers["rays"])
+
+    def _draw_uncertainty(self, tags: list[TagEstimate]) -> None:
+        """Every located tag's 95 % error ellipsoid (`model.ellipsoids_95`), see-through, as one
+        mesh: a unit sphere scaled along each tag's principal axes."""
+        if not tags:
+            return
+        unit = icosphere(1.0, subdivisions=1)
+        half, axes = model.ellipsoids_95(tags)
+        verts = np.einsum("nij,nj,vj->nvi", axes, half, unit.vertices) + np.array(
+            [t.position_m for t in tags])[:, None, :]
+        faces = (unit.faces[None, :, :] + unit.vertices.shape[0] * np.arange(len(tags))[:, None, None])
+        self.nodes["/tags/uncertainty"] = self.server.scene.add_mesh_simple(
+            "/tags/uncertainty", verts.reshape(-1, 3).astype(np.float32),
+            faces.reshape(-1, 3).astype(np.uint32),
+            color=(255, 255, 255), opacity=0.18, flat_shading=False, side="double", cast_shadow=False,
+            receive_shadow=False, visible=self.layers.get("uncertainty", True))
 
     def _draw_implausible(self, tags: list[TagEstimate]) -> None:
         """A located tag where no tag can be stays where it was estimated, boxed in
