@@ -189,6 +189,7 @@ class RerunLive:
         self._rotor: dict[str, list[tuple[float, np.ndarray]]] = {}  # entity -> (time, quaternion)
         self._lit: list[tuple[float, np.ndarray, np.ndarray]] = []  # (time, positions, colours)
         self._trace_reads: dict[str, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}  # (t, rssi, rgb)
+        self.styled: set[str] = set()  # series whose static style is logged
         self._queued = 0
         self._legend_due = False
 
@@ -274,7 +275,7 @@ class RerunLive:
                              columns=[*cols.partition([len(p) for _, p, _ in self._lit])])
             self._lit = []
         if self._trace_reads:
-            batch = SeriesBatch(static_styles=True)
+            batch = SeriesBatch(static_styles=True, styled=self.styled)
             for path, parts in self._trace_reads.items():
                 t, y, c = (np.concatenate(col) for col in zip(*parts, strict=True))
                 batch.add(path, t, y, c)
@@ -337,7 +338,7 @@ class RerunLive:
         index = model.spin_read_index(cap)
         if self.chan is None:
             self.chan = rv.ChannelColors(reads.channel_mhz)
-        batch = SeriesBatch(static_styles=True)
+        batch = SeriesBatch(static_styles=True, styled=self.styled)
         for t in tags:
             for sid, s in t.spins.items():
                 tr = model.spin_trace(cap, t, s, index.get((t.epc, sid)))

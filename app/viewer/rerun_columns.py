@@ -109,10 +109,13 @@ class SeriesBatch:
     """Many series (one entity each) sent with one `send_columns` call per entity, their
     arrow arrays built in bulk and sliced (zero-copy) per entity."""
 
-    def __init__(self, static_styles: bool = False):
+    def __init__(self, static_styles: bool = False, styled: set[str] | None = None):
         """``static_styles``: log each style once, statically, instead of on the first row (for a
-        live spin, where a series may be sent again and the first-row style would not carry)."""
+        live spin, where a series may be sent again and the first-row style would not carry);
+        ``styled``: the paths whose static style is already logged (kept by the caller across
+        batches, so a series sent again does not send its style again)."""
         self.static_styles = static_styles
+        self.styled = set() if styled is None else styled
         self.items: list[tuple[str, np.ndarray, np.ndarray, np.ndarray | None, SeriesStyle | None]] = []
 
     def add(self, path: str, t: np.ndarray, y: np.ndarray, colors: np.ndarray | None = None,
@@ -152,8 +155,9 @@ class SeriesBatch:
             if style is not None and not self.static_styles:
                 cols += style.columns(n)
             rec.send_columns(path, indexes=[_IndexSlice(times[a:a + n])], columns=cols)
-            if style is not None and self.static_styles:
+            if style is not None and self.static_styles and path not in self.styled:
                 rec.log(path, style.archetype, static=True)
+                self.styled.add(path)
         sent = len(self.items)
         self.items = []
         return sent
