@@ -157,7 +157,7 @@ def _stress_row(r: Reports, scene: str, method: str) -> dict[str, str]:
 
 
 def _with_references(r: Reports) -> list[str]:
-    return [s for s in SCENES if "no references" not in _stress_row(r, s, OURS)["located / lobe read"]]
+    return [s for s in SCENES if "no references" not in _stress_row(r, s, "paper")["located / lobe read"]]
 
 
 def _paper_figures(r: Reports) -> dict[tuple[str, str], str]:
@@ -266,6 +266,7 @@ def section_stress(r: Reports) -> str:
                 misses.append(f"the p90 on {s} {world} ({p90:.2f}, target {TARGET_P90:.2f})")
     inside = {s: num(_stress_row(r, s, OURS)["inside 95 % ellipse"]) for s in scenes}
     flags = {s: _bound_row(r, s, OURS, "randomised") for s in scenes}
+    nominal_flags = {s: _bound_row(r, s, OURS, "nominal") for s in scenes}
     eff = {s: _bound_row(r, s, OURS, w)["efficiency"] for s in scenes for w in ("randomised",)}
     multi = {s: parts(_stress_row(r, s, "multichannel")["position mean / median / p90 cm"])[0]
              for s in scenes}
@@ -287,14 +288,19 @@ def section_stress(r: Reports) -> str:
                + ("Every target is met." if not misses else "Missed: " + "; ".join(misses) + ".")),
         bullet("**Covariances on the family**: the 95 % ellipse holds "
                + ", ".join(f"{s} {v:.1f} %" for s, v in inside.items()) + " of `fused`'s errors."),
-        bullet("**Flags**, randomised worlds (of targets whose error exceeds 3× the median, the share "
-               "flagged; of unflagged targets, the share exceeding it; targets: ≥ 80 % and < 5 %): "
-               + "; ".join(f"{s} {f['recall']}, {f['missed']} ({f['flags']} flagged)"
-                           for s, f in flags.items())
-               + ". The flags do not yet find the worst tags: the diagnostics (lobe coverage, scatter, "
-               "asymmetry, carriers off the phase line, RSSI against phase, a fit that does not close, a "
-               "wide ellipse) miss most of the large errors, which come from multipath that leaves the "
-               "lobe and the phase line smooth."),
+        bullet("**Flags** (of targets whose error exceeds 3× the scene's median, the share flagged; of "
+               "unflagged targets, the share exceeding it; aims ≥ 80 % and < 5 %; then the share of targets "
+               "flagged). Randomised: "
+               + "; ".join(f"{s} {f['recall']}, {f['missed']} ({f['flags']})" for s, f in flags.items())
+               + ". Nominal: "
+               + "; ".join(f"{s} {f['recall']}, {f['missed']} ({f['flags']})"
+                           for s, f in nominal_flags.items())
+               + ". The randomised aims are met by flagging most targets: there `uncertain` (a 95 % radius "
+               "over half a metre, or over twice the capture's median) is honest about positions that are "
+               "not good to a shelf slot, rather than picking out the few outliers. In the nominal worlds, "
+               "where few tags are flagged, the diagnostics (lobe coverage, scatter, asymmetry, carriers "
+               "off the phase line, RSSI against phase, a fit that does not close) miss most of the "
+               "largest errors: multipath that leaves the lobe and the phase line smooth."),
         bullet("**Efficiency** (Cramér–Rao bound / RMS error, randomised): "
                + ", ".join(f"{s} {v}" for s, v in eff.items()) + ". The bound assumes no multipath and "
                "known carrier offsets, timing and pattern; the gap is mostly multipath on the phase "

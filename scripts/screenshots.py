@@ -32,7 +32,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from antspin.methods import get_method  # noqa: E402
+from antspin.methods import DEFAULT_METHOD, get_method  # noqa: E402
 from antspin.sim import load_scene, simulate  # noqa: E402
 from app.viewer import browser, model, sinks  # noqa: E402
 from app.viewer import rerun_view as rv  # noqa: E402
@@ -43,7 +43,7 @@ SCENE = ROOT / "assets" / "scenes" / "paper-2d.json"
 def demo(seed: int):
     scene, params = load_scene(SCENE)
     capture = simulate(scene, params, seed=seed)
-    return scene, params, capture, get_method("paper").locate(capture)
+    return scene, params, capture, get_method(DEFAULT_METHOD).locate(capture)
 
 
 def showcase_tag(capture, estimates, before_s: float):
@@ -167,8 +167,8 @@ def demo_flow_shots(out_dir: Path, size=(1600, 900)) -> list[Path]:
         outs.append(out_dir / "studio-demo-3-spin.png")  # while it turns
         pg.screenshot(path=str(outs[-1]))
         browser.wait_for_summary(studio, "located", timeout_s=180)  # the replay's end
-        browser.choose(pg, "Method", "multichannel")
-        browser.wait_for_summary(studio, "method **multichannel**")
+        browser.choose(pg, "Method", "paper")
+        browser.wait_for_summary(studio, "method **paper**")
         studio.select(epc)
         shot("4-method")
         pg.get_by_text("Export", exact=True).click()
@@ -298,9 +298,9 @@ def screenshots(args) -> list[Path]:
         # our estimator in 3-D: both antennas' rays and each tag's 2-sigma ellipsoid
         scene3, params3 = load_scene(SCENE.parent / "paper-3d.json")
         cap3 = simulate(scene3, params3, seed=args.seed)
-        est3 = get_method("multichannel").locate(cap3)
+        est3 = get_method("fused").locate(cap3)
         made.append(rerun_shot(cap3, est3, showcase_tag(cap3, est3, 1e9), scene3.spins[-1].t_end_s,
-                               args.out / "rerun-paper-3d-multichannel.png"))
+                               args.out / "rerun-paper-3d-fused.png"))
     if args.only in (None, "studio"):
         why = browser.why_not()
         if why:

@@ -2,7 +2,7 @@
 worse than `reports/accuracy.md` says it is.
 
 For every scene of ``assets/scenes`` and its default methods (`paper` and ours,
-`multichannel`, where the scene has references; `wang` on wang-room: the README's
+`fused`, where the scene has references; `wang` on wang-room: the README's
 "Accuracy" table), the scene is simulated in its own (nominal) world with fixed seeds and
 located by the function ``antspin bench accuracy`` uses (``app.bench.accuracy.run``), one
 seed at a time. Against that method's rows of the report's nominal tables it asserts:
@@ -23,19 +23,19 @@ committed code (test's mean / report's mean + band):
 | scene | method | seeds | position cm | distance cm | bearing deg |
 |---|---|---|---:|---:|---:|
 | courier-room | `paper` | 0-4 | 72.0 / 71.6 + 12.9 | 49.3 / 48.3 + 9.3 | 3.49 / 3.38 + 0.22 |
-| courier-room | `multichannel` | 0-4 | 35.5 / 35.6 + 2.3 | 14.9 / 15.1 + 1.3 | 3.53 / 3.35 + 0.22 |
+| courier-room | `fused` | 0-4 | 28.9 / 28.3 + 3.6 | 12.4 / 12.2 + 2.0 | 2.99 / 3.01 + 0.20 |
 | dense-shelf | `paper` | 0-9 | 69.4 / 69.4 + 26.3 | 59.1 / 59.1 + 24.3 | 4.09 / 4.09 + 0.43 |
-| dense-shelf | `multichannel` | 0-9 | 15.3 / 15.3 + 2.3 | 9.0 / 9.0 + 1.3 | 4.09 / 4.09 + 0.43 |
+| dense-shelf | `fused` | 0-9 | 19.0 / 19.0 + 4.3 | 14.8 / 14.8 + 3.5 | 0.34 / 0.34 + 0.07 |
 | paper-2d | `paper` | 0-4 | 20.6 / 22.9 + 5.0 | 15.3 / 17.2 + 3.6 | 1.38 / 1.35 + 0.17 |
-| paper-2d | `multichannel` | 0-4 | 8.1 / 8.1 + 0.9 | 5.5 / 5.5 + 0.8 | 1.23 / 1.27 + 0.14 |
+| paper-2d | `fused` | 0-4 | 5.7 / 5.7 + 0.8 | 4.0 / 4.1 + 0.7 | 0.20 / 0.17 + 0.06 |
 | paper-3d | `paper` | 0-9 | 48.9 / 48.9 + 6.2 | 29.6 / 29.6 + 3.5 | 1.18 / 1.18 + 0.16 |
-| paper-3d | `multichannel` | 0-9 | 8.9 / 8.9 + 0.9 | 5.5 / 5.5 + 0.8 | 1.06 / 1.06 + 0.10 |
+| paper-3d | `fused` | 0-9 | 6.7 / 6.7 + 0.8 | 4.4 / 4.4 + 0.7 | 0.14 / 0.14 + 0.06 |
 | wang-room | `wang` | 0-9 | 71.5 / 71.5 + 19.8 | 28.2 / 28.2 + 4.5 | 9.50 / 9.50 + 3.07 |
 
-What it catches (checked by patching the methods in a throw-away pytest plugin): +5 cm
-on every spin's distance fails courier-room and paper-2d (`multichannel`'s position and
-distance rows); 5 cm added to every located position along x fails paper-2d and
-paper-3d, along z paper-3d (`multichannel`'s position rows). The `paper` rows, whose
+What it caught when `multichannel` was ours (checked by patching the methods in a
+throw-away pytest plugin): +5 cm on every spin's distance failed courier-room and
+paper-2d; 5 cm added to every located position along x failed paper-2d and paper-3d,
+along z paper-3d. `fused`'s bands are as narrow (0.8 cm on paper-2d and paper-3d). The `paper` rows, whose
 seed-to-seed spread is 5-26 cm, and wang-room (3 tags a seed) catch only regressions
 several times larger.
 

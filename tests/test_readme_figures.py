@@ -51,14 +51,18 @@ def edit(path: Path, old: str, new: str) -> None:
 
 def test_a_changed_report_changes_the_readme(reports):
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
-    # paper-2d's mean for ours, nominal: 8.1 -> 9.9 cm in the report's position table
+    # paper-2d's mean for ours, nominal, in the report's position table -> 9.9 cm
     row = next(line for line in (reports / "accuracy.md").read_text(encoding="utf-8").splitlines()
-               if line.startswith("| paper-2d | `multichannel` |"))
-    edit(reports / "accuracy.md", row, row.replace("| 8.1 |", "| 9.9 |", 1))
-    edit(reports / "bench-throughput.md", "| locate `wang` | 0.997 |", "| locate `wang` | 1.234 |")
+               if line.startswith("| paper-2d | `fused` |"))
+    cells = row.split(" | ")
+    p90 = cells[5]
+    edit(reports / "accuracy.md", row, row.replace(f"| {cells[3]} |", "| 9.9 |", 1))
+    wang = re.search(r"^\| locate `wang` \| [\d.]+ \|", (reports / "bench-throughput.md").read_text(
+        encoding="utf-8"), re.M)[0]
+    edit(reports / "bench-throughput.md", wang, "| locate `wang` | 1.234 |")
     new = sections(F.render(readme, F.Reports(reports)))
     old = sections(readme)
-    assert new["accuracy"] != old["accuracy"] and "**9.9 / 14.3 cm**" in new["accuracy"]
+    assert new["accuracy"] != old["accuracy"] and f"**9.9 / {p90}**" in new["accuracy"]
     assert "| locate `wang` | 1.234 |" in new["speed"]
     assert new["sweeps"] == old["sweeps"] and new["ablation"] == old["ablation"]
 
