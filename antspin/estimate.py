@@ -51,6 +51,7 @@ FLAGS = {
     "lobe_sparse": "few reads on the main lobe: its centre rests on little",
     "lobe_one_sided": "the reads cover one side of the lobe only, so its centre is extrapolated",
     "lobe_noisy": "the reads scatter about the antenna pattern far more than the references' do",
+    "lobe_distorted": "the lobe's centre moves when only its top is fitted: multipath bends the lobe",
     "lobe_asymmetric": "one skirt of the lobe is well above the pattern: shadowing or a reflection",
     "phase_multipath": "many carriers' phases lie off the range line: multipath near the tag",
     "phase_uncalibrated": "no reference to calibrate the carriers' phase offsets; one offset assumed",

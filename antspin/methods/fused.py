@@ -99,6 +99,15 @@ class TagLobe:
     phases: CarrierPhases | None = None
     note: tuple[str, str] | None = None  # §5.2's double_lobe note, if any
     reads: int = 0
+    #: how far the centre moves when only the lobe's top half is fitted, beyond what the
+    #: narrower fit's own noise explains (rad): a lobe distorted by multipath
+    distortion_rad: float = 0.0
+    shift_rad: float = 0.0
+
+    @property
+    def se_rad(self) -> float:
+        """The centre's standard error with the distortion counted in."""
+        return math.hypot(self.fit.se_rad, self.distortion_rad)
 
 
 @dataclass
@@ -254,12 +263,27 @@ class FusedMethod(Method[FusedState]):
                              % (2 * math.pi))
             near = np.abs(az - fit.phi_rad) <= math.radians(self.options.phase_lobe_deg)
             phases = carrier_phases(reads.phase_rad[idx[near]], reads.channel_mhz[idx[near]])
-            lobes[epc] = TagLobe(fit, progress, phases, note, int(az.size))
+            shift, distortion = self._distortion(az, r, ch, fit, shape)
+            lobes[epc] = TagLobe(fit, progress, phases, note, int(az.size), distortion, shift)
         fitted = [r for r in refs if lobes[r.epc].fit is not None]
         timing = self._timing(view, fitted, lobes, exclude=None)
         offsets = self._offsets(view, fitted, lobes)
         ref_sigma = float(np.median([lobes[r.epc].fit.sigma_db for r in fitted])) if fitted else math.nan
         return lobes, SpinCalibration(shape, timing, offsets, ref_sigma, [r.epc for r in fitted])
+
+    @staticmethod
+    def _distortion(az, r, ch, fit: LobeFit, shape: LobeShape) -> tuple[float, float]:
+        """The centre fitted to the lobe's top half only, against the whole lobe's: a lobe that
+        multipath or shadowing bent is no longer the pattern, and its centre then depends on
+        how much of it is fitted. The shift, and its part beyond the nested fits' noise
+        (``sqrt(max(0, shift^2 - (se_top^2 - se_all^2)))``), taken as the centre's model error."""
+        top = fit_lobe(az, r, ch, fit.phi_rad, shape, span_rad=math.radians(6.0),
+                       half_window_rad=shape.half_window_rad / 2)
+        if top is None:
+            return 0.0, 0.0
+        shift = top.phi_rad - fit.phi_rad
+        noise2 = max(top.se_rad ** 2 - fit.se_rad ** 2, 0.0)
+        return shift, math.sqrt(max(shift * shift - noise2, 0.0))
 
     def _timing(self, view: SpinView, refs: list[Tag], lobes: dict[str, TagLobe], exclude: str | None
                 ) -> SpinTiming:
@@ -268,7 +292,7 @@ class FusedMethod(Method[FusedState]):
         return fit_timing(np.array([lobes[r.epc].progress_rad for r in use]),
                           np.array([float(wrap_pi(b - lobes[r.epc].fit.phi_rad)) for r, b in zip(use, truth,
                                                                                                    strict=True)]),
-                          np.array([lobes[r.epc].fit.se_rad for r in use]), view.rotation.has_motion,
+                          np.array([lobes[r.epc].se_rad for r in use]), view.rotation.has_motion,
                           self.options.speed_prior_frac)
 
     @staticmethod
@@ -346,7 +370,7 @@ class FusedMethod(Method[FusedState]):
                 timing = self._timing(view, refs, lobes[sid], exclude=r.epc)
                 bearing, se_t = timing.bearing(lobe.fit.phi_rad, lobe.progress_rad)
                 b_res.append(float(wrap_pi(bearing - self._true_bearing(view.antenna, r))))
-                b_sd.append(math.hypot(lobe.fit.se_rad, se_t))
+                b_sd.append(math.hypot(lobe.se_rad, se_t))
                 got = self._range(lobe.phases, calibration[sid].offsets, exclude=r.epc, fit=lobe.fit)
                 if got is not None:
                     r_res.append(got[0] - reference_distance(view.antenna, r))
@@ -377,7 +401,7 @@ class FusedMethod(Method[FusedState]):
             return est
         fit = lobe.fit
         bearing, se_timing = cal.timing.bearing(fit.phi_rad, lobe.progress_rad)
-        formal2 = fit.se_rad ** 2 + se_timing ** 2
+        formal2 = lobe.se_rad ** 2 + se_timing ** 2
         sysm = state.systematic
         bearing_sd = math.sqrt(formal2 + sysm.bearing_sd_rad ** 2)
         est.details["bearing_sd_wide_deg"] = math.degrees(math.sqrt(formal2 + (sysm.bearing_sd_rad
@@ -402,6 +426,8 @@ class FusedMethod(Method[FusedState]):
                            timing=cal.timing.source, speed_error=cal.timing.speed_error_frac,
                            time_offset_deg=math.degrees(cal.timing.offset_rad))
         self._lobe_flags(tag, sid, fit, cal)
+        est.details.update(lobe_distortion_deg=math.degrees(lobe.distortion_rad),
+                           lobe_top_shift_deg=math.degrees(lobe.shift_rad))
         if not cal.references:
             tag.flag("no_time_correction", f"spin {sid}: no reference lobe; nominal timing, default "
                      "lobe width")
@@ -588,6 +614,11 @@ class FusedMethod(Method[FusedState]):
         for ant, e, pl in obs:
             c = ant.phase_centre_m(e.bearing_rad)
             e.distance_m = float(np.linalg.norm(p - c))
+            sideways = math.radians(e.details.get("lobe_distortion_deg", 0.0)) * e.distance_m
+            if sideways > self.options.tolerance_m / 2:
+                tag.flag("lobe_distorted", f"spin {e.spin}: the lobe's centre moves "
+                         f"{e.details['lobe_top_shift_deg']:+.1f}° when only its top is fitted (multipath or "
+                         f"shadowing bends it), {100 * sideways:.0f} cm at the tag")
             if pl is not None:
                 pred = pl.predict_dbm(ant.id, e.distance_m, elevation_rad(ant, c, p))
                 z = (e.peak_rssi_dbm - pred) / pl.sigma_db
