@@ -204,7 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
     loc = sub.add_parser("locate", help="locate the tags of a capture")
     loc.add_argument("capture", type=Path, help="capture folder (capture.json + reads.csv)")
     loc.add_argument("--method", default=DEFAULT_METHOD, choices=list(METHODS),
-                     help="localization method (default: paper)")
+                     help=f"localization method (default: {DEFAULT_METHOD})")
     loc.add_argument("--json", metavar="FILE|-", help="write estimates JSON (- for stdout)")
     loc.add_argument("--csv", metavar="FILE", help="write estimates CSV")
     loc.set_defaults(func=cmd_locate)

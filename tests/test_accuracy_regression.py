@@ -27,15 +27,15 @@ committed code (test's mean / report's mean + band):
 | dense-shelf | `paper` | 0-9 | 69.4 / 69.4 + 26.3 | 59.1 / 59.1 + 24.3 | 4.09 / 4.09 + 0.43 |
 | dense-shelf | `fused` | 0-9 | 19.0 / 19.0 + 4.3 | 14.8 / 14.8 + 3.5 | 0.34 / 0.34 + 0.07 |
 | paper-2d | `paper` | 0-4 | 20.6 / 22.9 + 5.0 | 15.3 / 17.2 + 3.6 | 1.38 / 1.35 + 0.17 |
-| paper-2d | `fused` | 0-4 | 5.7 / 5.7 + 0.8 | 4.0 / 4.1 + 0.7 | 0.20 / 0.17 + 0.06 |
+| paper-2d | `fused` | 0-4 | 5.7 / 5.7 + 0.8 | 4.0 / 4.1 + 0.7 | 0.20 / 0.19 + 0.06 |
 | paper-3d | `paper` | 0-9 | 48.9 / 48.9 + 6.2 | 29.6 / 29.6 + 3.5 | 1.18 / 1.18 + 0.16 |
-| paper-3d | `fused` | 0-9 | 6.7 / 6.7 + 0.8 | 4.4 / 4.4 + 0.7 | 0.14 / 0.14 + 0.06 |
+| paper-3d | `fused` | 0-9 | 7.1 / 7.1 + 0.9 | 4.6 / 4.6 + 0.7 | 0.15 / 0.15 + 0.06 |
 | wang-room | `wang` | 0-9 | 71.5 / 71.5 + 19.8 | 28.2 / 28.2 + 4.5 | 9.50 / 9.50 + 3.07 |
 
 What it caught when `multichannel` was ours (checked by patching the methods in a
 throw-away pytest plugin): +5 cm on every spin's distance failed courier-room and
 paper-2d; 5 cm added to every located position along x failed paper-2d and paper-3d,
-along z paper-3d. `fused`'s bands are as narrow (0.8 cm on paper-2d and paper-3d). The `paper` rows, whose
+along z paper-3d. `fused`'s bands are as narrow (0.8-0.9 cm on paper-2d and paper-3d). The `paper` rows, whose
 seed-to-seed spread is 5-26 cm, and wang-room (3 tags a seed) catch only regressions
 several times larger.
 

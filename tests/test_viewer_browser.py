@@ -85,6 +85,11 @@ def test_a_demo_by_clicks_open_spin_switch_method_export(demo):
         assert "⚠" not in summary and demo.source_path.name == "paper-2d-sample"
         # 2. a capture's capture.json typed in Path opens the recorded reads, not a simulation
         demo.load_scene(demo.folders.find("scenes/paper-2d.json"), locate=False)
+        # the server sets Path to what it opened; wait for that to reach the page, or it can
+        # land after our typing (on a loaded machine) and Open path opens the scene again
+        from playwright.sync_api import expect
+
+        expect(_field(pg, "Path")).to_have_value(demo.g_path.value, timeout=20_000)
         _field(pg, "Path").fill("captures/paper-3d-sample/capture.json")
         pg.get_by_role("button", name="Open path").click()
         summary = _summary_says(demo, "paper-3d-sample")

@@ -217,7 +217,7 @@ class MultichannelState:
 
 class MultichannelMethod(Method[MultichannelState]):
     name = "multichannel"
-    summary = "ours: ANTspin bearing (all references) + phase slope across the hopping channels"
+    summary = "our first: ANTspin bearing (all references) + phase slope across the hopping channels"
     reference = "this project; multi-frequency phase ranging after Zhou & Griffin, IEEE AWPL 2012"
     Options = MultichannelOptions
     options: MultichannelOptions

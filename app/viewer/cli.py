@@ -49,7 +49,7 @@ def register(subparsers) -> None:
     view.add_argument("capture", type=Path,
                       help="capture folder, or a scene .json to spin live (simulated)")
     view.add_argument("--method", default=DEFAULT_METHOD, choices=_methods(),
-                      help="localization method (default: paper)")
+                      help=f"localization method (default: {DEFAULT_METHOD})")
     view.add_argument("--tag", metavar="EPC",
                       help="whose trace the default layout shows (default: the worst-located tag)")
     out = view.add_mutually_exclusive_group()
