@@ -364,7 +364,9 @@ def test_serve_binds_loopback_only(tmp_path, capture_2d):
     """`antspin view --serve`: the web viewer and its gRPC port listen on 127.0.0.1 only."""
     folder = write_capture(tmp_path / "cap", capture_2d)
     code = "import sys; from app.viewer.cli import main; sys.exit(main(sys.argv[1:]))"
-    proc = subprocess.Popen([sys.executable, "-c", code, "view", str(folder), "--serve"], cwd=ROOT,
+    # free ports, not the defaults: another test (or a demo left running) may hold 9090
+    ports = ["--web-port", str(sinks.free_port()), "--grpc-port", str(sinks.free_port())]
+    proc = subprocess.Popen([sys.executable, "-c", code, "view", str(folder), "--serve", *ports], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         url, deadline = None, time.monotonic() + 60
@@ -391,6 +393,7 @@ def test_serve_binds_loopback_only(tmp_path, capture_2d):
             proc.wait(20)
         except subprocess.TimeoutExpired:
             proc.kill()
+            proc.wait(20)
     assert not sinks.listening(web) and not sinks.listening(grpc)
 
 
