@@ -91,6 +91,10 @@ def test_a_demo_by_clicks_open_spin_switch_method_export(demo):
 
         expect(_field(pg, "Path")).to_have_value(demo.g_path.value, timeout=20_000)
         _field(pg, "Path").fill("captures/paper-3d-sample/capture.json")
+        # and for the typed path to reach the server before Open path reads it
+        deadline = time.monotonic() + 20
+        while demo.g_path.value != "captures/paper-3d-sample/capture.json" and time.monotonic() < deadline:
+            time.sleep(0.05)
         pg.get_by_role("button", name="Open path").click()
         summary = _summary_says(demo, "paper-3d-sample")
         assert "capture" in summary and "simulated" not in summary and demo.recorded is not None
