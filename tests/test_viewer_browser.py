@@ -79,8 +79,13 @@ def test_a_demo_by_clicks_open_spin_switch_method_export(demo):
         _choose(pg, "Open", "captures/paper-2d-sample")
         _summary_says(demo, "located")
         assert demo.source == "capture" and demo.source_path.name == "paper-2d-sample"
+        before = demo.estimates
         pg.get_by_role("button", name="Open path").click()
-        time.sleep(1.0)
+        # the summary already says "located": wait for the re-open itself to finish (it locates
+        # again), or it runs on into the next step's load and overwrites it
+        deadline = time.monotonic() + 60
+        while (demo.estimates is before or demo.estimates is None) and time.monotonic() < deadline:
+            time.sleep(0.1)
         summary = _summary_says(demo, "located")
         assert "⚠" not in summary and demo.source_path.name == "paper-2d-sample"
         # 2. a capture's capture.json typed in Path opens the recorded reads, not a simulation
