@@ -4,7 +4,10 @@ correlated residuals."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from scipy.special import stdtrit
 
 #: Huber's tuning constant: 95 % efficiency at the normal (Huber, "Robust Statistics", 1981).
 HUBER_K = 1.345
@@ -38,4 +41,17 @@ def correlation_inflation(resid: np.ndarray) -> float:
     return (1 + rho) / (1 - rho)
 
 
-__all__ = ["HUBER_K", "correlation_inflation", "huber_weights", "mad_sigma"]
+def excess_sd(resid, formal, sources: int) -> tuple[float, float]:
+    """Error the fits cannot see, from residuals with known formal sds: the random-effects
+    estimate ``sqrt(max(0, mean(r^2 - s^2)))``, and the factor that widens it for a new
+    unit when it rests on ``sources`` independent ones: Student-t with ``sources - 1``
+    degrees of freedom, t_{k-1}(0.975) / 1.96 (1.6 for four, 6.5 for two). (0, 1) with
+    fewer than two sources."""
+    if len(resid) == 0 or sources < 2:
+        return 0.0, 1.0
+    r, f = np.asarray(resid, dtype=float), np.asarray(formal, dtype=float)
+    widen = float(stdtrit(sources - 1, 0.975)) / 1.959963984540054  # t_{k-1} over the normal quantile
+    return math.sqrt(max(0.0, float(np.mean(r * r - f * f)))), widen
+
+
+__all__ = ["HUBER_K", "correlation_inflation", "excess_sd", "huber_weights", "mad_sigma"]

@@ -41,7 +41,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.special import stdtrit
 from scipy.stats import chi2 as chi2_dist
 
 from .. import geometry as geo
@@ -57,6 +56,7 @@ from ..phase_ranging import (
     carrier_phases,
     phase_range,
 )
+from ..robust import excess_sd
 from ..rotation import wrap_pi
 from ..scene import Antenna, Plane, Scene, Tag
 from ..timing import SpinTiming, fit_timing
@@ -126,8 +126,7 @@ class Systematic:
     """Error the fits cannot see, measured on the references (leave one out): the variance
     of their bearing and range residuals beyond their formal variances, ``sigma^2 = max(0,
     mean(r^2 - s^2))`` (a random-effects estimate), and the factor that widens it for the
-    covariance: a new tag's error is Student-t with k - 1 degrees of freedom for k
-    references, so t_{k-1}(0.975) / 1.96 (1.6 for four references, 6.5 for two)."""
+    covariance (`antspin.robust.excess_sd`)."""
 
     bearing_sd_rad: float = 0.0
     range_sd_m: float = 0.0
@@ -136,13 +135,6 @@ class Systematic:
     bearings: int = 0
     ranges: int = 0
 
-    @staticmethod
-    def excess(resid: list[float], formal: list[float], sources: int) -> tuple[float, float]:
-        if not resid or sources < 2:
-            return 0.0, 1.0
-        r, f = np.asarray(resid), np.asarray(formal)
-        widen = float(stdtrit(sources - 1, 0.975)) / 1.959963984540054
-        return math.sqrt(max(0.0, float(np.mean(r * r - f * f)))), widen
 
 
 @dataclass
@@ -376,8 +368,8 @@ class FusedMethod(Method[FusedState]):
                     r_res.append(got[0] - reference_distance(view.antenna, r))
                     r_sd.append(got[1])
                     ranged.add((sid, r.epc))
-        b, bw = Systematic.excess(b_res, b_sd, len(b_res))
-        r, rw = Systematic.excess(r_res, r_sd, len(ranged))
+        b, bw = excess_sd(b_res, b_sd, len(b_res))
+        r, rw = excess_sd(r_res, r_sd, len(ranged))
         # a reference left out is ranged against k - 1 others, a target against all k: its
         # share of the references' own errors is smaller by (1 + 1/k) / (1 + 1/(k - 1))
         k = max((len(calibration[sid].references) for sid in views), default=0)

@@ -46,12 +46,13 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import stdtrit
 
 from .. import geometry as geo
 from ..capture import Capture
 from ..estimate import SpinEstimate, TagEstimate
+from ..phase_ranging import SPEED_OF_LIGHT_M_S
 from ..reads import Reads
+from ..robust import correlation_inflation, excess_sd
 from ..rotation import wrap_pi
 from ..scene import Antenna, Plane, Scene, Tag
 from .base import Method, MethodOptions, SpinView
@@ -65,7 +66,6 @@ from .steps import (
     theoretical_peak_time,
 )
 
-SPEED_OF_LIGHT_M_S = 299_792_458.0
 #: Half-width of the part of the main lobe whose reads give a tag's phases: about the
 #: two-way beam's half-power half-width, where the tag is read well.
 PHASE_LOBE_DEG = 30.0
@@ -152,19 +152,6 @@ def flatness_variance(fit, t: np.ndarray, a: float) -> float:
     return float(np.sqrt(np.mean(ripple * ripple))) / (3 * abs(a))
 
 
-def correlation_inflation(resid: np.ndarray) -> float:
-    """How much serially correlated residuals inflate a least-squares variance: slow
-    fading and multipath ripple make neighbouring reads err together, so n reads carry
-    the information of n (1 - rho) / (1 + rho) independent ones (AR(1), rho the lag-1
-    autocorrelation of the residuals in time order; e.g. Bayley & Hammersley, JRSS Suppl.
-    8(2), 1946, on the effective number of observations)."""
-    if resid.size < 3:
-        return 1.0
-    rho = float(np.dot(resid[1:], resid[:-1]) / max(float(np.dot(resid, resid)), 1e-12))
-    rho = min(max(rho, 0.0), 0.95)
-    return (1 + rho) / (1 - rho)
-
-
 @dataclass(frozen=True)
 class ReferenceCalibration:
     """Systematic error measured on the capture's references (leave one out): the
@@ -181,11 +168,9 @@ class ReferenceCalibration:
 
     @staticmethod
     def excess_sd(resid: list[float], formal: list[float], sources: int) -> float:
-        if not resid or sources < 2:
-            return 0.0
-        r, f = np.asarray(resid), np.asarray(formal)
-        widen = float(stdtrit(sources - 1, 0.975)) / 1.959963984540054  # t_{k-1} over the normal quantile
-        return math.sqrt(max(0.0, float(np.mean(r * r - f * f)))) * widen
+        """`antspin.robust.excess_sd`, widened."""
+        sd, widen = excess_sd(resid, formal, sources)
+        return sd * widen
 
 
 @dataclass(frozen=True)

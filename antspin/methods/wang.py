@@ -22,11 +22,10 @@ from .. import geometry as geo
 from ..capture import Capture
 from ..estimate import SpinEstimate, TagEstimate
 from ..peaks import block_gap_s, main_block, unwrap_full_turn
+from ..phase_ranging import SPEED_OF_LIGHT_M_S
 from ..reads import Reads
 from ..scene import Tag
 from .base import Method, MethodOptions, SpinView
-
-SPEED_OF_LIGHT_M_S = 299_792_458.0
 
 
 def zone_bearing(theta_in_rad: float, theta_out_rad: float) -> float:
