@@ -140,13 +140,12 @@ class Systematic:
 @dataclass
 class FusedState:
     """Per capture: each spin's lobes by EPC and calibration, the path loss, the systematic
-    error measured on the references, the scene and the volume the tags may be in."""
+    error measured on the references and the volume the tags may be in."""
 
     lobes: dict[str, dict[str, TagLobe]]
     calibration: dict[str, SpinCalibration]
     pathloss: PatternPathLoss | None
     systematic: Systematic
-    scene: Scene
     bounds: tuple[np.ndarray, np.ndarray] | None
     radius95_m: dict[str, float] = field(default_factory=dict)  # filled as targets are placed
 
@@ -202,7 +201,7 @@ class FusedMethod(Method[FusedState]):
             lobes[sid], calibration[sid] = self._spin(view, capture, peaks)
         pathloss = self._pathloss(views, lobes, calibration, scene)
         systematic = self._systematic(views, lobes, calibration, scene)
-        state = FusedState(lobes, calibration, pathloss, systematic, scene, volume_bounds(scene))
+        state = FusedState(lobes, calibration, pathloss, systematic, volume_bounds(scene))
         self._state = state  # the placement hooks take no state: this call's, read back there
         return state
 
@@ -579,13 +578,13 @@ class FusedMethod(Method[FusedState]):
         p = sol.x
         tag.position_m = p
         dof = sol.fun.size - 3
-        chi2 = float(np.sum(residuals(p) ** 2))
+        raw = sol.fun  # the residuals at the solution, before the loss
+        chi2 = float(np.sum(raw ** 2))
         birge = max(1.0, 2 * float(sol.cost) / dof) if dof > 0 else 1.0
         # the covariance with the widened systematic error (Systematic): finite differences
         # of the residuals, weighted as the robust loss weighed them at the solution
         base = residuals(p, wide=True)
         jac = np.column_stack([(residuals(p + h, wide=True) - base) / 1e-6 for h in np.eye(3) * 1e-6])
-        raw = residuals(p)
         jac = jac * np.sqrt(1.0 / np.sqrt(1.0 + (raw / 2.0) ** 2))[:, None]  # soft-L1 weights, f_scale 2
         try:
             cov = np.linalg.inv(jac.T @ jac) * birge
