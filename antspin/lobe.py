@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .pattern import cos_exponent
-from .robust import correlation_inflation, huber_weights, mad_sigma
+from .robust import huber_weights, masked_correlation_inflation, masked_mad_sigma
 
 #: Prior spread of one carrier's RSSI offset (dB): the real R420's RSSI spread over all
 #: channels of one static tag (median 1.33 dB, shared/facts/real-reader-data.md).
@@ -107,44 +107,71 @@ class LobeFit:
         return min(self.left_rad, self.right_rad)
 
 
-class _Lobe:
-    """One tag's reads near its lobe, coded by carrier, for repeated profiling."""
+#: One lobe problem: (azimuths, RSSI, carriers, guess), as `fit_lobe` takes them.
+LobeReads = tuple[np.ndarray, np.ndarray, np.ndarray, float]
+#: Elements per temporary (problems x centres x reads) of one batch: ~30 MB of float64.
+_BATCH_ELEMENTS = 4_000_000
 
-    def __init__(self, az_rad: np.ndarray, rssi_dbm: np.ndarray, channel_mhz: np.ndarray):
-        self.az = np.asarray(az_rad, dtype=float)
-        self.r = np.asarray(rssi_dbm, dtype=float)
-        ch = np.where(np.isnan(channel_mhz), -1.0, channel_mhz)
-        self.carriers, self.code = np.unique(ch, return_inverse=True)
-        self.onehot = np.zeros((self.az.size, self.carriers.size))
-        self.onehot[np.arange(self.az.size), self.code] = 1.0
 
-    def profile(self, phis: np.ndarray, q: float, w: np.ndarray, lam: float
+class _Lobes:
+    """Many lobes' reads near their centres, padded to one length (``valid`` marks the
+    real reads) and coded by carrier within each lobe, for profiling all at once."""
+
+    def __init__(self, az: list[np.ndarray], r: list[np.ndarray], ch: list[np.ndarray]):
+        b, n = len(az), max(a.size for a in az)
+        self.valid = np.arange(n)[None, :] < np.array([a.size for a in az])[:, None]
+        self.az = np.zeros((b, n))
+        self.r = np.zeros((b, n))
+        self.code = np.zeros((b, n), dtype=np.intp)
+        self.carriers = []
+        for i in range(b):
+            m = az[i].size
+            self.az[i, :m], self.r[i, :m] = az[i], r[i]
+            ci = np.where(np.isnan(ch[i]), -1.0, ch[i])
+            carriers, self.code[i, :m] = np.unique(ci, return_inverse=True)
+            self.carriers.append(carriers)
+        self.width = max(c.size for c in self.carriers)
+
+    def carrier_index(self, centres: int) -> np.ndarray:
+        """Flat index of each (lobe, centre, read) into (lobes x centres x carriers)."""
+        b = self.az.shape[0]
+        return (np.arange(b * centres).reshape(b, centres, 1) * self.width + self.code[:, None, :]).ravel()
+
+    def by_carrier(self, x: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """Sums of ``x`` (lobes x centres x reads) over each lobe's carriers: (lobes x centres x carriers)."""
+        b, p, _ = x.shape
+        return np.bincount(idx, weights=x.ravel(), minlength=b * p * self.width).reshape(b, p, self.width)
+
+    def profile(self, phis: np.ndarray, q: np.ndarray, w: np.ndarray, lam: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """For every candidate centre: the weighted cost with A and the carrier offsets
-        solved (two alternations of the ridge-regularised normal equations), the residuals,
-        A and the offsets."""
-        R = self.r[None, :] - pattern_db(self.az[None, :] - phis[:, None], q)
-        sw = float(w.sum())
-        wc = w @ self.onehot  # weight per carrier
-        A = (R @ w) / sw
-        a = np.zeros((phis.size, self.carriers.size))
+        """For every lobe and candidate centre (``phis``: lobes x centres): the weighted cost
+        with A and the carrier offsets solved (two alternations of the ridge-regularised
+        normal equations), the residuals, A and the offsets."""
+        R = self.r[:, None, :] - pattern_db(self.az[:, None, :] - phis[:, :, None], q[:, None, None])
+        sw = w.sum(axis=1)[:, None]
+        idx = self.carrier_index(phis.shape[1])
+        wc = self.by_carrier(w[:, None, :], self.carrier_index(1))  # weight per carrier
+        A = np.einsum("bpn,bn->bp", R, w) / sw
         for _ in range(2):
-            a = (((R - A[:, None]) * w) @ self.onehot) / (wc + lam)
-            A = ((R - a[:, self.code]) @ w) / sw
-        e = R - A[:, None] - a[:, self.code]
-        cost = (e * e) @ w + lam * np.sum(a * a, axis=1)
+            a = self.by_carrier((R - A[:, :, None]) * w[:, None, :], idx) / (wc + lam[:, None, None])
+            A = np.einsum("bpn,bn->bp", R - a.ravel()[idx].reshape(R.shape), w) / sw
+        e = R - A[:, :, None] - a.ravel()[idx].reshape(R.shape)
+        cost = np.einsum("bpn,bn->bp", e * e, w) + lam[:, None] * np.sum(a * a, axis=2)
         return cost, e, A, a
 
 
-def _vertex(x: np.ndarray, y: np.ndarray, k: int) -> float:
-    """The minimum of the parabola through grid points k-1, k, k+1 (the grid point at an end)."""
-    if k == 0 or k == x.size - 1:
-        return float(x[k])
-    y0, y1, y2 = y[k - 1], y[k], y[k + 1]
+def _vertices(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Per row, the minimum of the parabola through the grid points around the smallest
+    ``y`` (the grid point itself at an end, or where the points do not curve up)."""
+    b = np.arange(x.shape[0])
+    k = np.argmin(y, axis=1)
+    km, kp = np.clip(k - 1, 0, x.shape[1] - 1), np.clip(k + 1, 0, x.shape[1] - 1)
+    y0, y1, y2 = y[b, km], y[b, k], y[b, kp]
     den = y0 - 2 * y1 + y2
-    if den <= 0:
-        return float(x[k])
-    return float(x[k] + 0.5 * (x[1] - x[0]) * (y0 - y2) / den)
+    inner = (k > 0) & (k < x.shape[1] - 1) & (den > 0)
+    step = x[:, 1] - x[:, 0]
+    return np.where(inner, x[b, k] + 0.5 * step * (y0 - y2) / np.where(inner, den, 1.0), x[b, k])
+
 
 
 def fit_lobe(az_rad: np.ndarray, rssi_dbm: np.ndarray, channel_mhz: np.ndarray, guess_rad: float,
@@ -156,56 +183,91 @@ def fit_lobe(az_rad: np.ndarray, rssi_dbm: np.ndarray, channel_mhz: np.ndarray, 
     ``guess_rad``: where the lobe is (the §5.2 peak), searched within ±``span_rad``.
     ``half_window_rad``: the part of the lobe fitted (default: the shape's).
     Returns None with fewer than ``min_reads`` reads within the lobe."""
-    az_rad = np.asarray(az_rad, dtype=float)
-    half = shape.half_window_rad if half_window_rad is None else half_window_rad
-    near = np.abs(az_rad - guess_rad) <= half + math.radians(10.0)
-    if near.sum() < min_reads:
-        return None
-    lobe = _Lobe(az_rad[near], np.asarray(rssi_dbm, dtype=float)[near], np.asarray(channel_mhz)[near])
-    w = np.ones(lobe.az.size)
-    step = math.radians(0.25)
-    phis = guess_rad + np.arange(-span_rad, span_rad + 1e-12, step)
-    sigma = 1.0
-    phi = guess_rad
+    return fit_lobes([(az_rad, rssi_dbm, channel_mhz, guess_rad)], [shape], span_rad, min_reads,
+                     None if half_window_rad is None else [half_window_rad])[0]
+
+
+def fit_lobes(problems: list[LobeReads], shapes: list[LobeShape], span_rad: float = math.radians(12.0),
+              min_reads: int = 5, half_windows_rad: list[float] | None = None) -> list[LobeFit | None]:
+    """`fit_lobe` of many lobes at once, each with its own shape (and fitted half-window):
+    the same fits, computed on padded arrays in batches instead of one lobe at a time."""
+    halves = [s.half_window_rad for s in shapes] if half_windows_rad is None else list(half_windows_rad)
+    out: list[LobeFit | None] = [None] * len(problems)
+    todo = []
+    for i, (az, r, ch, guess) in enumerate(problems):
+        az = np.asarray(az, dtype=float)
+        near = np.abs(az - guess) <= halves[i] + math.radians(10.0)
+        if near.sum() >= min_reads:
+            todo.append((i, az[near], np.asarray(r, dtype=float)[near], np.asarray(ch, dtype=float)[near]))
+    centres = int(round(2 * span_rad / math.radians(0.25))) + 1
+    start = 0
+    while start < len(todo):
+        stop, n = start + 1, todo[start][1].size
+        while stop < len(todo) and (stop - start + 1) * centres * max(n, todo[stop][1].size) \
+                <= _BATCH_ELEMENTS:
+            n = max(n, todo[stop][1].size)
+            stop += 1
+        batch = todo[start:stop]
+        idx = [i for i, *_ in batch]
+        fits = _fit_batch(_Lobes([t[1] for t in batch], [t[2] for t in batch], [t[3] for t in batch]),
+                          np.array([problems[i][3] for i in idx], dtype=float),
+                          np.array([shapes[i].q for i in idx]), np.array([halves[i] for i in idx]),
+                          span_rad, min_reads)
+        for i, f in zip(idx, fits, strict=True):
+            out[i] = f
+        start = stop
+    return out
+
+
+def _fit_batch(lobes: _Lobes, guess: np.ndarray, q: np.ndarray, half: np.ndarray, span_rad: float,
+               min_reads: int) -> list[LobeFit]:
+    """The fits of `fit_lobes` for one padded batch (every lobe has ``min_reads`` reads)."""
+    valid = lobes.valid
+    w = valid.astype(float)
+    phis = guess[:, None] + np.arange(-span_rad, span_rad + 1e-12, math.radians(0.25))[None, :]
+    sigma = np.ones(guess.size)
+    phi = guess.copy()
     for it in range(4):
         # the fitted window follows the centre: reads beyond it carry the skirt, not the lobe
-        inside = np.abs(lobe.az - phi) <= half
-        wi = w * inside if inside.sum() >= min_reads else w
+        inside = (np.abs(lobes.az - phi[:, None]) <= half[:, None]) & valid
+        wi = np.where((inside.sum(axis=1) >= min_reads)[:, None], w * inside, w)
         lam = (sigma / CARRIER_OFFSET_SD_DB) ** 2
-        cost, e, A, a = lobe.profile(phis, shape.q, wi, lam)
-        k = int(np.argmin(cost))
-        phi = _vertex(phis, cost, k)
-        cost1, e1, A1, a1 = lobe.profile(np.array([phi]), shape.q, wi, lam)
+        cost = lobes.profile(phis, q, wi, lam)[0]
+        phi = _vertices(phis, cost)
+        cost1, e1, A1, a1 = lobes.profile(phi[:, None], q, wi, lam)
         used = wi > 0
-        sigma = mad_sigma(e1[0][used], floor=0.1)
-        w = huber_weights(e1[0], sigma)
-        phis = phi + np.arange(-2.0, 2.0 + 1e-9, 0.1) * math.radians(1.0) * (0.5 if it else 1.0)
-    e, A, a = e1[0], float(A1[0]), a1[0]
-    used = wi > 0
-    x = lobe.az - phi
+        sigma = masked_mad_sigma(e1[:, 0], used, floor=0.1)
+        w = huber_weights(e1[:, 0], sigma[:, None]) * valid
+        phis = phi[:, None] + np.radians(np.arange(-2.0, 2.0 + 1e-9, 0.1))[None, :] * (0.5 if it else 1.0)
+    e, A, a, cost1 = e1[:, 0], A1[:, 0], a1[:, 0], cost1[:, 0]
+    x = lobes.az - phi[:, None]
     # Gauss-Newton standard error of phi with A and the offsets projected out
-    J = -pattern_slope_db(x, shape.q)  # d model / d phi
-    J = np.where(used, J, 0.0)
-    wj = wi * J
-    wc = wi @ lobe.onehot
-    Jc = (wj @ lobe.onehot) / (wc + lam)
-    Jt = J - Jc[lobe.code]
-    Jt = Jt - (wi @ Jt) / max(float(wi.sum()), 1e-12)
-    info = float((wi * Jt * Jt).sum())
-    resid_used = e[used]
-    var = sigma * sigma / max(info, 1e-12) * correlation_inflation(resid_used - resid_used.mean())
-    right = used & (x > half / 3)
-    left = used & (x < -half / 3)
-    asym = float(e[right].mean() - e[left].mean()) if right.any() and left.any() else math.nan
-    return LobeFit(phi_rad=phi, se_rad=math.sqrt(var), amplitude_dbm=A, sigma_db=sigma,
-                   reads=int(used.sum()), left_rad=float(max(-x[used].min(), 0.0)),
-                   right_rad=float(max(x[used].max(), 0.0)), asymmetry_db=asym,
-                   carrier_offsets_db={float(c): float(v) for c, v in zip(lobe.carriers, a, strict=True)},
-                   cost=float(cost1[0]) / max(sigma * sigma, 1e-12))
+    J = np.where(used, -pattern_slope_db(x, q[:, None]), 0.0)  # d model / d phi
+    one = lobes.carrier_index(1)
+    wc = lobes.by_carrier(wi[:, None, :], one)[:, 0]
+    Jc = lobes.by_carrier((wi * J)[:, None, :], one)[:, 0] / (wc + lam[:, None])
+    Jt = J - np.take_along_axis(Jc, lobes.code, axis=1)
+    Jt = Jt - (np.sum(wi * Jt, axis=1) / np.maximum(wi.sum(axis=1), 1e-12))[:, None]
+    info = np.sum(wi * Jt * Jt, axis=1)
+    var = sigma * sigma / np.maximum(info, 1e-12) * masked_correlation_inflation(e, used, demean=True)
+    right = used & (x > half[:, None] / 3)
+    left = used & (x < -half[:, None] / 3)
+    both = right.any(axis=1) & left.any(axis=1)
+    asym = np.where(both, np.sum(e * right, axis=1) / np.maximum(right.sum(axis=1), 1)
+                    - np.sum(e * left, axis=1) / np.maximum(left.sum(axis=1), 1), math.nan)
+    reach_left = np.maximum(-np.min(np.where(used, x, np.inf), axis=1), 0.0)
+    reach_right = np.maximum(np.max(np.where(used, x, -np.inf), axis=1), 0.0)
+    cost = cost1 / np.maximum(sigma * sigma, 1e-12)
+    return [LobeFit(phi_rad=float(phi[i]), se_rad=math.sqrt(var[i]), amplitude_dbm=float(A[i]),
+                    sigma_db=float(sigma[i]), reads=int(used[i].sum()), left_rad=float(reach_left[i]),
+                    right_rad=float(reach_right[i]), asymmetry_db=float(asym[i]),
+                    carrier_offsets_db=dict(zip(lobes.carriers[i].tolist(),
+                                                a[i, :lobes.carriers[i].size].tolist(), strict=True)),
+                    cost=float(cost[i]))
+            for i in range(guess.size)]
 
 
-def calibrate_shape(lobes: list[tuple[np.ndarray, np.ndarray, np.ndarray, float]], prior: LobeShape,
-                    min_lobes: int = 1) -> LobeShape:
+def calibrate_shape(lobes: list[LobeReads], prior: LobeShape, min_lobes: int = 1) -> LobeShape:
     """The two-way exponent q that fits the reference tags' lobes best: for each two-way
     half-power width of a grid (25-120° in 2.5° steps), every lobe fitted with its own
     centre over the prior's window, the costs (each in units of its own residual variance
@@ -213,20 +275,32 @@ def calibrate_shape(lobes: list[tuple[np.ndarray, np.ndarray, np.ndarray, float]
     RSSI, carriers, guess) per reference and spin. Returns ``prior`` when fewer than
     ``min_lobes`` lobes fit."""
     half = prior.half_window_rad
-    fits = [(lb, fit_lobe(*lb, prior)) for lb in lobes]
-    fits = [(lb, f) for lb, f in fits if f is not None]
+    first = fit_lobes(lobes, [prior] * len(lobes))
+    fits = [(lb, f) for lb, f in zip(lobes, first, strict=True) if f is not None]
     if len(fits) < min_lobes:
         return prior
     widths = np.radians(np.arange(25.0, 120.1, 2.5))
-    total = np.zeros(widths.size)
-    for (az, r, ch, _), f in fits:
-        for i, wd in enumerate(widths):
-            g = fit_lobe(az, r, ch, f.phi_rad, LobeShape(cos_exponent(wd)), span_rad=math.radians(4.0),
-                         half_window_rad=half)
-            total[i] += g.cost * g.sigma_db ** 2 / f.sigma_db ** 2 if g is not None else 1e9
-    width = _vertex(widths, total, int(np.argmin(total)))
+    total = np.full(widths.size, np.inf)
+
+    def cost(at: np.ndarray) -> None:
+        grid = [LobeShape(cos_exponent(wd)) for wd in widths[at]]
+        problems = [(az, r, ch, f.phi_rad) for (az, r, ch, _), f in fits for _ in grid]
+        got = fit_lobes(problems, grid * len(fits), math.radians(4.0),
+                        half_windows_rad=[half] * len(problems))
+        total[at] = 0.0
+        for j, (_, f) in enumerate(fits):
+            for i, g in zip(at, got[j * at.size:(j + 1) * at.size], strict=True):
+                total[i] += g.cost * g.sigma_db ** 2 / f.sigma_db ** 2 if g is not None else 1e9
+
+    # every fourth width, then all of them around the best: the cost is smooth in the width
+    coarse = np.unique(np.r_[np.arange(0, widths.size, 4), widths.size - 1])
+    cost(coarse)
+    best = int(coarse[np.argmin(total[coarse])])
+    fine = np.arange(max(best - 5, 0), min(best + 6, widths.size))
+    cost(fine[~np.isin(fine, coarse)])
+    width = float(_vertices(widths[None, fine], total[None, fine])[0])
     return LobeShape(cos_exponent(width), "references", len(fits))
 
 
-__all__ = ["CARRIER_OFFSET_SD_DB", "FIT_DEPTH_DB", "LobeFit", "LobeShape", "calibrate_shape", "fit_lobe",
-           "pattern_db", "pattern_slope_db"]
+__all__ = ["CARRIER_OFFSET_SD_DB", "FIT_DEPTH_DB", "LobeFit", "LobeReads", "LobeShape", "calibrate_shape",
+           "fit_lobe", "fit_lobes", "pattern_db", "pattern_slope_db"]

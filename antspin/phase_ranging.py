@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .robust import correlation_inflation, mad_sigma
+from .robust import masked_correlation_inflation, masked_mad_sigma
 
 SPEED_OF_LIGHT_M_S = 299_792_458.0
 #: Phase slope per metre and hertz of the round trip (rad / (Hz m)).
@@ -171,56 +171,88 @@ def phase_range(target: CarrierPhases, offsets: CarrierOffsets, max_distance_m: 
     scales each carrier's weight (e.g. down for a faded carrier). None with fewer than
     ``min_carriers`` calibrated carriers, or when the carriers span too little of the band
     for a slope."""
-    off, off_sd, have = offsets.lookup(target.f_hz)
-    if int(have.sum()) < min_carriers:
-        return None
-    f = target.f_hz[have]
-    psi = _wrap(target.phase_rad[have] - off[have])
-    sd = np.hypot(target.sd_rad[have], off_sd[have])
-    x = f - f.mean()
-    sxx = float(np.dot(x, x))
-    if sxx <= 0:
-        return None
+    return phase_ranges(target, [offsets], max_distance_m, min_carriers, min_distance_m, carrier_weight)[0]
+
+
+def phase_ranges(target: CarrierPhases, offsets: list[CarrierOffsets], max_distance_m: float = 20.0,
+                 min_carriers: int = 5, min_distance_m: float = 0.05,
+                 carrier_weight: np.ndarray | None = None) -> list[PhaseRange | None]:
+    """`phase_range` of one target against several calibrations at once, one row per
+    calibration over the target's carriers (a mask marks those each calibrates)."""
     k = ROUND_TRIP_RAD_PER_HZ_M
-    w0 = 1.0 / sd ** 2
-    if carrier_weight is not None:
-        w0 = w0 * np.asarray(carrier_weight, dtype=float)[have]
-    # coherent search on the doubled phases: 2 psi = 2 k f d + const, blind to pi
-    z = w0 * np.exp(2j * psi)
+    f_all = target.f_hz
+    got = [off.lookup(f_all) for off in offsets]
+    have = np.array([h for _, _, h in got], dtype=bool).reshape(len(offsets), f_all.size)
+    n = have.sum(axis=1)
+    centre = np.sum(np.where(have, f_all, 0.0), axis=1) / np.maximum(n, 1)
+    x = np.where(have, f_all[None, :] - centre[:, None], 0.0)
+    ok = (n >= min_carriers) & (np.sum(x * x, axis=1) > 0)
+    if not ok.any():
+        return [None] * len(offsets)
+    have, x = have[ok], x[ok]
+    off = np.array([o for (o, _, _), use in zip(got, ok, strict=True) if use])
+    off_sd = np.array([sd for (_, sd, _), use in zip(got, ok, strict=True) if use])
+    psi = np.where(have, _wrap(target.phase_rad[None, :] - off), 0.0)
+    sd = np.where(have, np.hypot(target.sd_rad[None, :], off_sd), 1.0)
+    cw = np.ones(f_all.size) if carrier_weight is None else np.asarray(carrier_weight, dtype=float)
+    w0 = np.where(have, cw[None, :] / sd ** 2, 0.0)
+    # coherent search on the doubled phases, 2 psi = 2 k f d + const, blind to pi (the power
+    # does not depend on where f is measured from)
     grid = np.arange(min_distance_m, max_distance_m + 1e-9, 0.05)
-    power = np.abs(np.exp(-2j * k * np.outer(grid, x)) @ z)
-    d = float(grid[int(np.argmax(power))])
+    z = w0 * np.exp(2j * psi)
+    power = np.abs(np.exp(-2j * k * np.outer(grid, f_all - f_all.mean())) @ z.T)
+    fits = iter(_line_fits(f_all, have, x, psi, sd, w0, grid[np.argmax(power, axis=0)], min_carriers,
+                           min_distance_m, max_distance_m))
+    return [next(fits) if use else None for use in ok]
+
+
+def _line_fits(f: np.ndarray, have: np.ndarray, x: np.ndarray, psi: np.ndarray, sd: np.ndarray,
+               w0: np.ndarray, d: np.ndarray, min_carriers: int, min_distance_m: float,
+               max_distance_m: float) -> list[PhaseRange | None]:
+    """Per row, the Tukey-weighted line through the calibrated phases ``psi`` against ``x``
+    (carrier frequency from the row's mean) over the ``have`` carriers, from the coherent
+    search's distance ``d``."""
+    k = ROUND_TRIP_RAD_PER_HZ_M
+    d = d.astype(float).copy()
     weights = w0.copy()
-    rejected = np.zeros(f.size, dtype=bool)
-    sigma = 0.0
-    line = np.zeros(f.size)
-    for _ in range(6):
-        res = _wrap(psi - k * d * x)
-        res = _wrap(res - np.angle(np.sum(weights * np.exp(1j * res))))
-        res = _wrap(2 * res) / 2  # each carrier's pi branch, set by the line
-        b = float(np.sum(weights * res) / np.sum(weights))
-        slope = float(np.sum(weights * x * (res - b)) / max(float(np.sum(weights * x * x)), 1e-30))
-        d += slope / k
-        line = res - b - slope * x
-        sigma = max(mad_sigma(line / sd) , 0.5)
-        u = line / (sd * sigma * TUKEY_C)
-        tukey = np.where(np.abs(u) < 1, (1 - u * u) ** 2, 0.0)
-        rejected = tukey == 0
-        weights = w0 * tukey
-        if int((~rejected).sum()) < min_carriers:
-            return None
-    kept = ~rejected
-    xw = x[kept] - np.sum(weights[kept] * x[kept]) / np.sum(weights[kept])
-    info = float(np.sum(weights[kept] * xw * xw))
-    chi2 = float(np.sum(weights[kept] * line[kept] ** 2)) / max(int(kept.sum()) - 2, 1)
-    order = np.argsort(f[kept])
-    inflate = correlation_inflation(line[kept][order])
-    se = math.sqrt(max(chi2, 1.0) / max(info, 1e-30) * inflate) / k
-    if not min_distance_m <= d <= max_distance_m:
-        return None
-    return PhaseRange(d, se, int(kept.sum()), [float(v) / 1e6 for v in f[rejected]],
-                      float(np.sqrt(np.mean(line[kept] ** 2))), float((f.max() - f.min()) / 1e6))
+    rejected = np.zeros(have.shape, dtype=bool)
+    failed = np.zeros(have.shape[0], dtype=bool)
+    line = np.zeros(have.shape)
+    with np.errstate(invalid="ignore", divide="ignore"):  # a failed row may run out of weight
+        for _ in range(6):
+            res = _wrap(psi - k * d[:, None] * x)
+            res = _wrap(res - np.angle(np.sum(weights * np.exp(1j * res), axis=1))[:, None])
+            res = _wrap(2 * res) / 2  # each carrier's pi branch, set by the line
+            b = np.sum(weights * res, axis=1) / np.sum(weights, axis=1)
+            sxx = np.maximum(np.sum(weights * x * x, axis=1), 1e-30)
+            slope = np.sum(weights * x * (res - b[:, None]), axis=1) / sxx
+            d += slope / k
+            line = np.where(have, res - b[:, None] - slope[:, None] * x, 0.0)
+            sigma = np.maximum(masked_mad_sigma(line / sd, have), 0.5)
+            u = line / (sd * sigma[:, None] * TUKEY_C)
+            tukey = np.where(have & (np.abs(u) < 1), (1 - u * u) ** 2, 0.0)
+            rejected = have & (tukey == 0)
+            weights = w0 * tukey
+            failed |= (have & ~rejected).sum(axis=1) < min_carriers
+        kept = have & ~rejected
+        xw = x - (np.sum(weights * x, axis=1) / np.sum(weights, axis=1))[:, None]
+        info = np.sum(weights * xw * xw, axis=1)
+        chi2 = np.sum(weights * line ** 2, axis=1) / np.maximum(kept.sum(axis=1) - 2, 1)
+        inflate = masked_correlation_inflation(line, kept)  # carriers are in frequency order
+        se = np.sqrt(np.maximum(chi2, 1.0) / np.maximum(info, 1e-30) * inflate) / k
+    out: list[PhaseRange | None] = []
+    for i in range(have.shape[0]):
+        if failed[i] or not min_distance_m <= d[i] <= max_distance_m:
+            out.append(None)
+            continue
+        fi = f[have[i]]
+        rms = float(np.sqrt(np.mean(line[i][kept[i]] ** 2)))
+        out.append(PhaseRange(float(d[i]), float(se[i]), int(kept[i].sum()),
+                              [float(v) / 1e6 for v in f[rejected[i]]], rms,
+                              float(fi.max() - fi.min()) / 1e6))
+    return out
 
 
 __all__ = ["CarrierOffsets", "CarrierPhases", "PhaseRange", "ROUND_TRIP_RAD_PER_HZ_M", "SPEED_OF_LIGHT_M_S",
-           "calibrate_carriers", "carrier_phases", "phase_range"]
+           "calibrate_carriers", "carrier_phases", "phase_range",
+           "phase_ranges"]

@@ -7,7 +7,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.special import stdtrit
 
 #: Huber's tuning constant: 95 % efficiency at the normal (Huber, "Robust Statistics", 1981).
 HUBER_K = 1.345
@@ -23,7 +22,7 @@ def mad_sigma(resid: np.ndarray, floor: float = 1e-9) -> float:
 
 def huber_weights(resid: np.ndarray, sigma: float, k: float = HUBER_K) -> np.ndarray:
     """IRLS weights of Huber's loss: 1 inside ``k sigma``, ``k sigma / |r|`` beyond."""
-    a = np.abs(np.asarray(resid, dtype=float)) / max(sigma, 1e-12)
+    a = np.abs(np.asarray(resid, dtype=float)) / np.maximum(sigma, 1e-12)  # sigma may be per row
     return np.where(a <= k, 1.0, k / np.maximum(a, 1e-12))
 
 
@@ -41,6 +40,35 @@ def correlation_inflation(resid: np.ndarray) -> float:
     return (1 + rho) / (1 - rho)
 
 
+def _masked_median(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Row medians of ``x`` over ``mask`` (np.median of each row's masked values; every row
+    has one at least)."""
+    s = np.sort(np.where(mask, x, np.inf), axis=1)
+    n = mask.sum(axis=1)
+    b = np.arange(x.shape[0])
+    return 0.5 * (s[b, (n - 1) // 2] + s[b, n // 2])
+
+
+def masked_mad_sigma(x: np.ndarray, mask: np.ndarray, floor: float = 1e-9) -> np.ndarray:
+    """`mad_sigma` of each row of ``x`` over its ``mask``."""
+    med = _masked_median(x, mask)
+    return np.maximum(1.4826 * _masked_median(np.abs(x - med[:, None]), mask), floor)
+
+
+def masked_correlation_inflation(resid: np.ndarray, mask: np.ndarray, demean: bool = False) -> np.ndarray:
+    """`correlation_inflation` of each row's masked residuals, in order (less their mean
+    with ``demean``)."""
+    n = mask.sum(axis=1)
+    order = np.argsort(~mask, axis=1, kind="stable")  # each row's masked entries first, in order
+    r = np.take_along_axis(np.where(mask, resid, 0.0), order, axis=1)
+    first = np.arange(resid.shape[1])[None, :] < n[:, None]
+    if demean:
+        r = np.where(first, r - (r.sum(axis=1) / np.maximum(n, 1))[:, None], 0.0)
+    rho = np.sum(r[:, 1:] * r[:, :-1], axis=1) / np.maximum(np.sum(r * r, axis=1), 1e-12)
+    rho = np.clip(rho, 0.0, 0.95)
+    return np.where(n < 3, 1.0, (1 + rho) / (1 - rho))
+
+
 def excess_sd(resid, formal, sources: int) -> tuple[float, float]:
     """Error the fits cannot see, from residuals with known formal sds: the random-effects
     estimate ``sqrt(max(0, mean(r^2 - s^2)))``, and the factor that widens it for a new
@@ -49,9 +77,12 @@ def excess_sd(resid, formal, sources: int) -> tuple[float, float]:
     fewer than two sources."""
     if len(resid) == 0 or sources < 2:
         return 0.0, 1.0
+    from scipy.special import stdtrit  # imported here: scipy.special costs a third of a second to load
+
     r, f = np.asarray(resid, dtype=float), np.asarray(formal, dtype=float)
     widen = float(stdtrit(sources - 1, 0.975)) / 1.959963984540054  # t_{k-1} over the normal quantile
     return math.sqrt(max(0.0, float(np.mean(r * r - f * f)))), widen
 
 
-__all__ = ["HUBER_K", "correlation_inflation", "excess_sd", "huber_weights", "mad_sigma"]
+__all__ = ["HUBER_K", "correlation_inflation", "excess_sd", "huber_weights", "mad_sigma",
+           "masked_correlation_inflation", "masked_mad_sigma"]

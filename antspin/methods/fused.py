@@ -41,12 +41,11 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.stats import chi2 as chi2_dist
 
 from .. import geometry as geo
 from ..capture import Capture
 from ..estimate import SpinEstimate, TagEstimate
-from ..lobe import LobeFit, LobeShape, calibrate_shape, fit_lobe, pattern_db
+from ..lobe import LobeFit, LobeShape, calibrate_shape, fit_lobes, pattern_db
 from ..pathloss import PatternPathLoss, fit_pattern_pathloss
 from ..phase_ranging import (
     CarrierOffsets,
@@ -54,7 +53,7 @@ from ..phase_ranging import (
     PhaseRange,
     calibrate_carriers,
     carrier_phases,
-    phase_range,
+    phase_ranges,
 )
 from ..robust import excess_sd
 from ..rotation import wrap_pi
@@ -238,23 +237,28 @@ class FusedMethod(Method[FusedState]):
         prior = self._prior_shape(view.antenna)
         shape = calibrate_shape([inputs[r.epc][:4] for r in refs], prior) if refs else prior
         lobes: dict[str, TagLobe] = {}
+        ready = [epc for epc, got in inputs.items() if got is not None]
+        fits = dict(zip(ready, fit_lobes([inputs[e][:4] for e in ready], [shape] * len(ready)), strict=True))
+        fitted = [e for e in ready if fits[e] is not None]
+        # the centre refitted on the lobe's top half (`_distortion`)
+        tops = fit_lobes([(*inputs[e][:3], fits[e].phi_rad) for e in fitted], [shape] * len(fitted),
+                         math.radians(6.0), half_windows_rad=[shape.half_window_rad / 2] * len(fitted))
+        tops = dict(zip(fitted, tops, strict=True))
         for epc, got in inputs.items():
             note = next(((f, why) for f, why in (peaks[epc].est.fit.notes if peaks[epc].est.fit else ())
                          if f == "double_lobe"), None)
-            if got is None:
-                lobes[epc] = TagLobe(None, note=note, reads=int(view.reads[epc].size))
+            fit = fits.get(epc)
+            if fit is None:
+                reads = int(view.reads[epc].size) if got is None else int(got[0].size)
+                lobes[epc] = TagLobe(None, note=note, reads=reads)
                 continue
             az, r, ch, guess, t, idx = got
-            fit = fit_lobe(az, r, ch, guess, shape)
-            if fit is None:
-                lobes[epc] = TagLobe(None, note=note, reads=int(az.size))
-                continue
             # progress at the centre: the spin's own, wrapped into [0, 2 pi)
             progress = float((view.spin.direction * (fit.phi_rad - view.rotation.start_azimuth_rad))
                              % (2 * math.pi))
             near = np.abs(az - fit.phi_rad) <= math.radians(self.options.phase_lobe_deg)
             phases = carrier_phases(reads.phase_rad[idx[near]], reads.channel_mhz[idx[near]])
-            shift, distortion = self._distortion(az, r, ch, fit, shape)
+            shift, distortion = self._distortion(fit, tops[epc])
             lobes[epc] = TagLobe(fit, progress, phases, note, int(az.size), distortion, shift)
         fitted = [r for r in refs if lobes[r.epc].fit is not None]
         timing = self._timing(view, fitted, lobes, exclude=None)
@@ -263,13 +267,12 @@ class FusedMethod(Method[FusedState]):
         return lobes, SpinCalibration(shape, timing, offsets, ref_sigma, [r.epc for r in fitted])
 
     @staticmethod
-    def _distortion(az, r, ch, fit: LobeFit, shape: LobeShape) -> tuple[float, float]:
-        """The centre fitted to the lobe's top half only, against the whole lobe's: a lobe that
-        multipath or shadowing bent is no longer the pattern, and its centre then depends on
-        how much of it is fitted. The shift, and its part beyond the nested fits' noise
-        (``sqrt(max(0, shift^2 - (se_top^2 - se_all^2)))``), taken as the centre's model error."""
-        top = fit_lobe(az, r, ch, fit.phi_rad, shape, span_rad=math.radians(6.0),
-                       half_window_rad=shape.half_window_rad / 2)
+    def _distortion(fit: LobeFit, top: LobeFit | None) -> tuple[float, float]:
+        """The centre fitted to the lobe's top half only (``top``), against the whole lobe's: a
+        lobe that multipath or shadowing bent is no longer the pattern, and its centre then
+        depends on how much of it is fitted. The shift, and its part beyond the nested fits'
+        noise (``sqrt(max(0, shift^2 - (se_top^2 - se_all^2)))``), taken as the centre's model
+        error."""
         if top is None:
             return 0.0, 0.0
         shift = top.phi_rad - fit.phi_rad
@@ -317,9 +320,8 @@ class FusedMethod(Method[FusedState]):
             # pulled furthest by the paths that cancel it: it counts less
             a = np.array([fit.carrier_offsets_db.get(f / 1e6, 0.0) for f in phases.f_hz])
             weight = 10 ** (np.clip(a, -12.0, 0.0) / FADE_WEIGHT_DB)
-        got = [phase_range(phases, off, self.options.max_distance_m, self.options.min_carriers,
-                           carrier_weight=weight)
-               for epc, off in offsets.items() if epc != exclude]
+        got = phase_ranges(phases, [off for epc, off in offsets.items() if epc != exclude],
+                           self.options.max_distance_m, self.options.min_carriers, carrier_weight=weight)
         got = [g for g in got if g is not None]
         if not got:
             return None
@@ -624,7 +626,9 @@ class FusedMethod(Method[FusedState]):
                      f"{math.degrees(sysm.bearing_sd_rad):.1f}° in bearing and "
                      f"{100 * sysm.range_sd_m:.0f} cm in phase range beyond their fits: check their "
                      "positions in the scene")
-        if dof > 0 and chi2_dist.sf(chi2, dof) < 0.01:
+        from scipy.special import chdtrc  # the chi-square survival function; scipy.stats loads slowly
+
+        if dof > 0 and chdtrc(dof, chi2) < 0.01:
             tag.flag("fit_inconsistent", f"the spins' bearings and ranges do not meet: chi-square "
                      f"{chi2:.0f} on {dof} degree(s) of freedom")
         if cov is not None:
