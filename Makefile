@@ -28,9 +28,10 @@ else
 endif
 
 # Four workers on any machine: most of the device tests wait on real time, not on a core.
+# loadgroup: the tests marked xdist_group (the browser's) share one worker.
 test: $(STAMP)
 	$(BIN)/ruff check antspin app tests scripts
-	$(BIN)/pytest -n 4
+	$(BIN)/pytest -n 4 --dist loadgroup
 
 lint: $(STAMP)
 	$(BIN)/ruff check antspin app tests scripts

@@ -249,10 +249,9 @@ def device_shots(out_dir: Path, seed: int, speed_deg_s: float = 24.0, size=(1600
 
 def _settle(pg, timeout_s: float = 40.0) -> None:
     """Wait until the canvas shows the shelves (the software renderer is slow to start)."""
-    canvas = pg.locator("canvas").first
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        px = browser.png_pixels(canvas.screenshot())
+        px = browser.canvas_pixels(pg)
         if browser.wood_fraction(px) > 0.01:
             break
         time.sleep(1.0)

@@ -16,7 +16,8 @@ pytest.importorskip("viser")
 from app.viewer import browser  # noqa: E402
 
 REASON = browser.why_not()
-pytestmark = pytest.mark.skipif(REASON is not None, reason=REASON or "")
+# one Chromium at a time: two software renderers on a 2-core machine starve each other
+pytestmark = [pytest.mark.skipif(REASON is not None, reason=REASON or ""), pytest.mark.xdist_group("chromium")]
 
 
 @pytest.fixture(scope="module")
@@ -39,10 +40,9 @@ def studio(tmp_path_factory):
 def test_studio_renders_the_scene_in_chromium(studio):
     with browser.page(1280, 760) as pg:
         errors = browser.open_studio(pg, studio.url())
-        canvas = pg.locator("canvas").first
         deadline, wood, colours = time.monotonic() + 45, 0.0, 0
         while time.monotonic() < deadline:
-            px = browser.png_pixels(canvas.screenshot())
+            px = browser.canvas_pixels(pg)
             wood, colours = browser.wood_fraction(px), browser.distinct_colours(px)
             if wood > 0.01 and colours > 200:
                 break

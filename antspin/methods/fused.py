@@ -249,8 +249,8 @@ class FusedMethod(Method[FusedState]):
                          if f == "double_lobe"), None)
             fit = fits.get(epc)
             if fit is None:
-                reads = int(view.reads[epc].size) if got is None else int(got[0].size)
-                lobes[epc] = TagLobe(None, note=note, reads=reads)
+                count = int(view.reads[epc].size) if got is None else int(got[0].size)
+                lobes[epc] = TagLobe(None, note=note, reads=count)
                 continue
             az, r, ch, guess, t, idx = got
             # progress at the centre: the spin's own, wrapped into [0, 2 pi)

@@ -70,6 +70,15 @@ def png_pixels(png: bytes) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
 
 
+def canvas_pixels(pg, timeout_ms: int = 60_000) -> np.ndarray:
+    """The first canvas's pixels, from a page screenshot clipped to it: an element screenshot
+    first waits for the element to hold still over two animation frames, which a software
+    renderer on a loaded machine may not draw within Playwright's timeout."""
+    canvas = pg.locator("canvas").first
+    box = canvas.bounding_box(timeout=timeout_ms)
+    return png_pixels(pg.screenshot(clip=box, timeout=timeout_ms))
+
+
 def wood_fraction(pixels: np.ndarray) -> float:
     """Share of pixels in the shelves' wood tones (the scene is really drawn, not just the UI)."""
     r, g, b = (pixels[..., k].astype(int) for k in range(3))
