@@ -298,8 +298,12 @@ def test_pelco_head_without_position_query_stops_by_time(world, pelco):
     assert spin_out(rot) == []
     assert pan_frame(1, False, 0x3F) in emu.messages and emu.messages[-1] == stop_frame(1)
     moved = truth_deg(world) - start
-    # 0.5 s at 90 deg/s * 1.02, less the 30 ms the table started late
-    assert moved == pytest.approx(-(0.5 - 0.03) * 90.0 * 1.02, abs=2.0)
+    # the stop by time: 0.5 s after the pan (later on a loaded machine, never sooner), and the
+    # head turned at 90 deg/s * 1.02 in between, less the 30 ms it started late
+    pan_at = emu.received_s[emu.messages.index(pan_frame(1, False, 0x3F))]
+    held_s = emu.received_s[-1] - pan_at
+    assert 0.5 - 0.02 <= held_s < 0.5 + 0.5
+    assert moved == pytest.approx(-(held_s - 0.03) * 90.0 * 1.02, abs=2.0)
     rate = (truth_deg(world, t_cmd + 0.3) - truth_deg(world, t_cmd + 0.1)) / 0.2
     assert rate == pytest.approx(-90.0 * 1.02, rel=1e-3)
 

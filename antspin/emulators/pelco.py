@@ -50,6 +50,7 @@ class PelcoEmulator(SerialEmulator):
         self.position_grows_right = position_grows_right
         self.pan_offset_deg = float(pan_offset_deg)
         self.messages: list[bytes] = []  # every valid message for this address, for tests
+        self.received_s: list[float] = []  # the world's time at each of them
         self._reader = FrameReader()
         self._lock = threading.Lock()
         self._az0 = float(self.motion.azimuth_rad(world.now_s()))
@@ -97,6 +98,7 @@ class PelcoEmulator(SerialEmulator):
             for msg in self._reader.feed(data):
                 if msg[1] == self.head_address:
                     self.messages.append(msg)
+                    self.received_s.append(self.world.now_s())
                     with self._lock:
                         self._handle(msg, pty)
 
