@@ -153,7 +153,7 @@ class _MethodsPackage(types.ModuleType):
             for name, what in antspin.methods().items():
                 print(f"{name:16s} {what}")        # paper  Shen et al. 2019 (ANTspin): ...
         """
-        return {name: cls.summary for name, cls in self.METHODS.items()}
+        return {name: self.METHODS.summary(name) for name in self.METHODS}
 
 
 class _Package(types.ModuleType):

@@ -22,12 +22,17 @@ import math
 import os
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from antspin import __version__
-from antspin.capture import CaptureError, read_capture
-from antspin.estimate import Estimates
-from antspin.methods import DEFAULT_METHOD, METHODS, get_method
-from app.viewer.model import summary_line
+from antspin.capture.errors import CaptureError
+from antspin.methods import DEFAULT_METHOD, METHODS
+
+if TYPE_CHECKING:
+    from antspin.estimate import Estimates
+
+# The engine is imported by the commands that need it: `--help` and `methods` load neither
+# numpy nor pandas.
 
 
 def _cm(x: float | None) -> str:
@@ -43,6 +48,8 @@ def format_table(est: Estimates) -> str:
     bearing and a distance column per spin (``A1 bearing deg``, ``A1 dist cm``, then the
     next spin's), so every cell holds one value and the columns line up however many spins
     there are. Each column is as wide as its widest cell."""
+    from app.viewer.model import summary_line
+
     spins = list(dict.fromkeys(sid for t in est.tags for sid in t.spins))
     header = ["EPC", "plane", "x cm", "y cm", "z cm", *(f"{sid} bearing deg" for sid in spins),
               *(f"{sid} dist cm" for sid in spins), "err cm", "flags"]
@@ -74,6 +81,9 @@ def format_table(est: Estimates) -> str:
 
 
 def cmd_locate(args: argparse.Namespace) -> int:
+    from antspin.capture import read_capture
+    from antspin.methods import get_method
+
     capture = read_capture(args.capture)
     for w in capture.warnings:
         print(f"warning: {w}", file=sys.stderr)
@@ -140,6 +150,7 @@ def _overrides(pairs: list[str]) -> dict:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    from antspin.capture import read_capture
     from antspin.sim import SimParams, load_scene, simulate_to
 
     scene, params = load_scene(scene_path(args.scene))
@@ -190,8 +201,8 @@ def cmd_import(args: argparse.Namespace) -> int:
 
 
 def cmd_methods(args: argparse.Namespace) -> int:
-    for name, cls in METHODS.items():
-        print(f"{name:18s} {cls.summary}")
+    for name in METHODS:
+        print(f"{name:18s} {METHODS.summary(name)}")
     return 0
 
 

@@ -254,6 +254,11 @@ def test_the_engine_imports_no_viewer_at_module_level(imports):
 @pytest.mark.parametrize("statement, heavy", [
     ("import antspin", HEAVY),
     ("from antspin.capture import Capture, CaptureError", ("pandas", *HEAVY)),
+    # the command line's --help and `antspin methods` start at once: no engine loaded
+    ("import app.cli, contextlib, io\n"
+     "with contextlib.redirect_stdout(io.StringIO()): app.cli.main(['methods'])",
+     ("numpy", "pandas", "pyarrow", *HEAVY)),
+    ("import app.cli\napp.cli.build_parser().format_help()", ("numpy", "pandas", "pyarrow", *HEAVY)),
 ])
 def test_light_imports(statement, heavy):
     """What ``statement`` imports, in a fresh interpreter: none of ``heavy``."""

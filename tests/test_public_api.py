@@ -57,10 +57,13 @@ def test_locate_refuses_what_a_method_does_not_take():
 
 
 def test_methods_lists_the_registry():
-    from antspin.methods import METHODS
+    from antspin.methods import _BUILT_IN, METHODS
 
     listed = antspin.methods()
     assert listed == {name: cls.summary for name, cls in METHODS.items()}
+    # the registry lists the built-ins before importing them: as their classes say
+    for name, (_, _, summary) in _BUILT_IN.items():
+        assert METHODS[name].name == name and METHODS[name].summary == summary
     assert {"paper", "wang", "multichannel"} <= set(listed)
     assert all(text and "\n" not in text for text in listed.values())
     # the name is also the registry's package, as before

@@ -17,7 +17,8 @@ from app.viewer import browser  # noqa: E402
 
 REASON = browser.why_not()
 # one Chromium at a time: two software renderers on a 2-core machine starve each other
-pytestmark = [pytest.mark.skipif(REASON is not None, reason=REASON or ""), pytest.mark.xdist_group("chromium")]
+pytestmark = [pytest.mark.skipif(REASON is not None, reason=REASON or ""),
+              pytest.mark.xdist_group("chromium")]
 
 
 @pytest.fixture(scope="module")

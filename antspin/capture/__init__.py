@@ -8,14 +8,15 @@ reads as they arrive, so a spin cut short still leaves a valid capture.
 One module per responsibility; this one only names them, so ``from antspin.capture
 import X`` keeps working for every X it ever exported:
 
-- `.types`: `Capture`, `CaptureError`, the format's names (numpy only, loaded here);
+- `.types`: `Capture` and the format's names (numpy only); `.errors`: `CaptureError`;
 - `.reader`: `read_capture`, `parse_capture`, `read_scene`, `parse_scene`, built on
   `.jsondoc` (strict JSON, the line of a field), `.schema` (capture.json <-> `Scene`,
   also `scene_to_json`) and `.csvtable` (reads.csv and motion.csv; pandas);
 - `.writer`: `CaptureWriter`, `write_capture` (pandas).
 
-Everything but `.types` is imported on first use (PEP 562 ``__getattr__``), so code that
-only passes a `Capture` around does not import pandas.
+Everything is imported on first use (PEP 562 ``__getattr__``), so code that only passes a
+`Capture` around does not import pandas, and the command line catches a `CaptureError`
+without numpy.
 """
 
 from __future__ import annotations
@@ -23,10 +24,10 @@ from __future__ import annotations
 from importlib import import_module
 from typing import Any
 
-from .types import FORMAT, MOTION_HEADER, READS_HEADER, VERSION, Capture, CaptureError  # noqa: F401
-
 #: Each lazily imported name -> the module that defines it (relative to this package).
 _LAZY: dict[str, str] = {
+    "FORMAT": ".types", "MOTION_HEADER": ".types", "READS_HEADER": ".types", "VERSION": ".types",
+    "Capture": ".types", "CaptureError": ".errors",
     "read_capture": ".reader", "parse_capture": ".reader", "read_scene": ".reader",
     "parse_scene": ".reader", "scene_from_json": ".schema", "scene_to_json": ".schema",
     "CaptureWriter": ".writer", "write_capture": ".writer",

@@ -15,22 +15,13 @@ import numpy as np
 from ..reads import Reads
 from ..rotation import Rotation
 from ..scene import Scene, Spin
+from .errors import CaptureError  # noqa: F401  (defined alone, importable without numpy)
 
 FORMAT = "antspin-capture"
 VERSION = 1
 READS_HEADER = ("t", "antenna", "epc", "rssi_dbm", "phase_rad", "doppler_hz", "channel_mhz")
 MOTION_HEADER = ("t", "antenna", "azimuth_deg")
 _HEX_ANY_CASE = re.compile(r"[0-9A-Fa-f]+")  # what an EPC may hold, in capture.json and reads.csv
-
-
-class CaptureError(ValueError):
-    """A capture that cannot be read; the message names the file, line and field."""
-
-    def __init__(self, file: str | Path, message: str, line: int | None = None,
-                 field: str | None = None):
-        self.file, self.line, self.field, self.reason = str(file), line, field, message
-        where = self.file + (f" line {line}" if line else "") + (f", field {field}" if field else "")
-        super().__init__(f"{where}: {message}")
 
 
 @dataclass

@@ -7,23 +7,78 @@ Adding a method is one module and one registry entry: a `Method` subclass with i
 ``name``, ``summary``, ``Options`` and hooks (`antspin.methods.base`, shared steps in
 `antspin.methods.steps`), added to ``_BUILT_IN`` below, or registered at run time with
 `register` (`registered` for a test: it unregisters on leaving).
+
+The built-in methods are imported when first looked up, not with this package: the
+command line lists them (names and summaries) and parses its arguments without loading
+numpy or scipy.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, MutableMapping
 from contextlib import contextmanager
-from typing import Any
+from importlib import import_module
+from typing import TYPE_CHECKING, Any
 
-from .base import Method
-from .fused import FusedMethod
-from .multichannel import MultichannelMethod
-from .paper import PaperAoA3D, PaperMethod, PaperSphere3D
-from .wang import WangMethod
+if TYPE_CHECKING:
+    from .base import Method
+
+#: The built-in methods: registry name -> (module, class, its ``summary``; a test checks
+#: that the class says the same).
+_BUILT_IN = {
+    "paper": (".paper", "PaperMethod",
+              "Shen et al. 2019 (ANTspin): RSSI peak + reference path loss; 3-D by Eq. 16-18"),
+    "paper-3d-aoa": (".paper", "PaperAoA3D",
+                     "ANTspin with §5.6 idea 1: bearings cross in x-y, distance gives z"),
+    "paper-3d-sphere": (".paper", "PaperSphere3D",
+                        "ANTspin with §5.6 idea 2: two distance spheres meet in a loop, then 2-D"),
+    "wang": (".wang", "WangMethod",
+             "Wang et al.: interrogation-zone + max-RSS bearing, dual-frequency phase range"),
+    "multichannel": (".multichannel", "MultichannelMethod",
+                     "our first: ANTspin bearing (all references) + phase slope across the hopping channels"),
+    "fused": (".fused", "FusedMethod",
+              "ours: whole-lobe bearing, reference-calibrated timing, path loss and phase, one robust solve"),
+}
+
+
+class MethodRegistry(MutableMapping):
+    """Registry name -> `Method` subclass, in registration order. A built-in is a (module,
+    class, summary) entry until it is first looked up; `summary` answers without importing."""
+
+    def __init__(self) -> None:
+        self._entries: dict[str, Any] = {}
+
+    def __getitem__(self, name: str) -> type[Method[Any]]:
+        entry = self._entries[name]
+        if isinstance(entry, tuple):
+            entry = getattr(import_module(entry[0], __name__), entry[1])
+            self._entries[name] = entry
+        return entry
+
+    def __setitem__(self, name: str, cls: type[Method[Any]] | tuple[str, str, str]) -> None:
+        self._entries[name] = cls
+
+    def __delitem__(self, name: str) -> None:
+        del self._entries[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._entries)
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def __repr__(self) -> str:
+        return f"MethodRegistry({list(self._entries)})"
+
+    def summary(self, name: str) -> str:
+        """What the method does, in one line."""
+        entry = self._entries[name]
+        return entry[2] if isinstance(entry, tuple) else entry.summary
+
 
 #: Every method, by its registry name. Change it with `register` / `unregister`, which
 #: check what they are given; the command line builds its choices from it when it parses.
-METHODS: dict[str, type[Method[Any]]] = {}
+METHODS = MethodRegistry()
 
 #: The method `locate`, the viewers, the studio and `make demo` use unless told otherwise:
 #: ours, since it beats the papers' on the nominal and the randomised benches
@@ -39,6 +94,8 @@ def register(cls: type[Method[Any]]) -> type[Method[Any]]:
     decorator. Refuses a name already taken and a class that replaces the loop
     (``locate``, ``estimate``, ``place``), so that every method ends in the plausibility
     check."""
+    from .base import Method
+
     if not (isinstance(cls, type) and issubclass(cls, Method)):
         raise TypeError(f"{cls!r} is not a Method subclass")
     name = getattr(cls, "name", None)
@@ -82,9 +139,16 @@ def get_method(name: str, **options: Any) -> Method[Any]:
     return cls(**options)
 
 
-_BUILT_IN = (PaperMethod, PaperAoA3D, PaperSphere3D, WangMethod, MultichannelMethod, FusedMethod)
-for _cls in _BUILT_IN:
-    register(_cls)
-del _cls
+for _name, _entry in _BUILT_IN.items():
+    METHODS[_name] = _entry
+del _name, _entry
+
+
+def __getattr__(name: str) -> Any:
+    if name == "Method":
+        from .base import Method
+
+        return Method
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 __all__ = ["DEFAULT_METHOD", "METHODS", "Method", "get_method", "register", "registered", "unregister"]
