@@ -719,6 +719,54 @@ def test_csv_paths_agree(input_counts):
     input_counts["reads.csv and motion.csv, C and Python paths compared"] += n
 
 
+def test_reads_csv_arrow_path_agrees(input_counts):
+    """pyarrow's path for long reads.csv files (here tried on every input) gives the careful
+    path's reads, warnings or error: where it is unsure it steps aside, never answers otherwise."""
+
+    def feed(family) -> int:
+        k, inputs = family
+        scene = SMALL_SCENES[k]
+        for data, _ in inputs:
+            results = []
+            for arrow_bytes in (0, 1 << 30):
+                warnings: list[str] = []
+                try:
+                    reads = C._parse_reads(RD, data, scene, warnings, arrow_bytes)
+                    results.append((_reads_columns(reads), warnings))
+                except CaptureError as e:
+                    results.append(str(e))
+                except Exception as e:
+                    raise AssertionError(f"{type(e).__name__}: {e}\ninput: {data!r}") from e
+            arrow, careful = results
+            assert _same_reads(arrow, careful), f"{arrow}\n!=\n{careful}\ninput: {data!r}"
+        return len(inputs)
+
+    n = _explore(reads_families(), feed, DIFFERENTIAL, first=500)
+    input_counts["reads.csv, pyarrow and careful paths compared"] += n
+
+
+def _reads_columns(reads) -> dict:
+    cols = {f: getattr(reads, f) for f in ("t_s", "antenna", "epc", "rssi_dbm", "phase_rad", "doppler_hz",
+                                            "channel_mhz")}
+    return {**cols, "antenna_ids": reads.antenna_ids, "epcs": reads.epcs}
+
+
+def _same_reads(a, b) -> bool:
+    if isinstance(a, str) or isinstance(b, str):
+        return a == b
+    (ca, wa), (cb, wb) = a, b
+    if wa != wb:
+        return False
+    for name, x in ca.items():
+        y = cb[name]
+        if isinstance(x, tuple):
+            if x != y:
+                return False
+        elif x.dtype != y.dtype or not np.array_equal(x, y, equal_nan=True):
+            return False
+    return True
+
+
 def _same_table(a, b) -> bool:
     if isinstance(a, str) or isinstance(b, str):
         return a == b

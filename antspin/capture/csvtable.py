@@ -2,6 +2,10 @@
 
 Two paths give one table (a property test compares them on arbitrary input): short files
 are split in Python, long ones parsed by pandas in C (`PYTHON_CSV_BYTES` is the switch).
+In front of both, `_arrow_columns` reads a well-formed long file with pyarrow's
+multi-threaded parser, text columns dictionary-encoded (no Python object per read); on
+anything it is not sure of it steps aside, and the careful path reads the file and names
+the first bad field (a property test compares the two on arbitrary input).
 """
 
 from __future__ import annotations
@@ -174,6 +178,64 @@ def _csv_table(file: Path, data: bytes, header: tuple[str, ...], numeric: tuple[
     return {c: col[:last] for c, col in zip(columns, cols, strict=True)}
 
 
+_Columns = dict[str, "np.ndarray | tuple[np.ndarray, list[str]]"]
+
+
+def _arrow_columns(data: bytes, header: tuple[str, ...], numeric: tuple[str, ...],
+                   min_bytes: int | None = None) -> _Columns | None:
+    """A long file whose header is exactly ``header``, read by pyarrow: numeric columns
+    float64 (NaN where empty), text ones (codes, values in order of first appearance; code
+    -1 where empty). None, leaving the file to `_csv_table`, unless every field parsed and
+    every number is one `_NUMBER` matches or an empty field (pyarrow also reads 'nan'), the
+    file ends with a line end (a cut-short last line is `_csv_table`'s to drop) and no
+    line is blank. Files up to ``min_bytes`` (default `PYTHON_CSV_BYTES`) are left too."""
+    end = data.find(b"\n")
+    small = len(data) <= (PYTHON_CSV_BYTES if min_bytes is None else min_bytes)
+    if small or end < 0 or not data.endswith(b"\n"):
+        return None
+    first = data[:end].decode("utf-8-sig", errors="replace").rstrip("\r")
+    if tuple(c.strip() for c in first.split(",")) != header:
+        return None
+    import pyarrow as pa
+    from pyarrow import csv as pacsv
+
+    text = pa.dictionary(pa.int32(), pa.string())
+    try:
+        table = pacsv.read_csv(
+            pa.py_buffer(data),
+            read_options=pacsv.ReadOptions(skip_rows=1, column_names=list(header)),
+            parse_options=pacsv.ParseOptions(quote_char=False, double_quote=False, escape_char=False,
+                                             newlines_in_values=False, ignore_empty_lines=False),
+            convert_options=pacsv.ConvertOptions(
+                column_types={c: (pa.float64() if c in numeric else text) for c in header},
+                null_values=[""], strings_can_be_null=True, quoted_strings_can_be_null=False))
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError, UnicodeDecodeError):
+        return None
+    table = table.unify_dictionaries()
+    out: _Columns = {}
+    for c in header:
+        col = table.column(c)
+        if c in numeric:
+            values = col.to_numpy()  # (nulls come out NaN)
+            if col.null_count != np.count_nonzero(np.isnan(values)):
+                return None  # a field spelled 'nan': the careful path refuses it by name
+            out[c] = values
+            continue
+        chunks = [ch for ch in col.chunks if len(ch)]
+        if not chunks:
+            return None
+        codes = np.concatenate([ch.indices.fill_null(-1).to_numpy() for ch in chunks]).astype(np.int32)
+        values = chunks[0].dictionary.to_pylist()
+        # as pandas.factorize numbers them: by first appearance (values never read dropped)
+        first = np.full(len(values) + 1, codes.size)
+        np.minimum.at(first, codes, np.arange(codes.size))  # (code -1: the last slot)
+        order = np.argsort(first[:-1], kind="stable")[:int(np.count_nonzero(first[:-1] < codes.size))]
+        renumber = np.full(len(values) + 1, -1, dtype=np.int32)
+        renumber[order] = np.arange(order.size, dtype=np.int32)
+        out[c] = (renumber[codes], [values[k] for k in order])
+    return out
+
+
 def _require(file: Path, df: dict[str, np.ndarray], name: str, what: str) -> np.ndarray:
     col = df[name]
     missing = pd.isna(col) if col.dtype == object else np.isnan(col)
@@ -196,6 +258,13 @@ def _codes(file: Path, df: dict[str, np.ndarray], name: str, known: tuple[str, .
            what: str, upper: bool = False) -> tuple[np.ndarray, tuple[str, ...]]:
     """Integer codes of a text column; ``known`` lists the allowed values (None: any hex)."""
     codes, uniques = pd.factorize(df[name])
+    return _code_table(file, codes, list(uniques), name, known, what, upper)
+
+
+def _code_table(file: Path, codes: np.ndarray, uniques: list, name: str, known: tuple[str, ...] | None,
+                what: str, upper: bool = False) -> tuple[np.ndarray, tuple[str, ...]]:
+    """`_codes` from the column's codes (-1 where empty) and its distinct values, numbered
+    by first appearance."""
     if codes.size and codes.min() < 0:  # (faster than pd.isna on text)
         raise CaptureError(file, f"empty {what}", line=int(np.argmax(codes < 0)) + 2, field=name)
     values = [str(u).strip() for u in uniques]
@@ -209,9 +278,7 @@ def _codes(file: Path, df: dict[str, np.ndarray], name: str, known: tuple[str, .
     if upper:
         values = [v.upper() for v in values]
     # Merge codes of values that differ only by case/spacing.
-    table, remap = [], np.empty(len(values), dtype=np.int32)
+    table, remap = {}, np.empty(len(values), dtype=np.int32)
     for k, v in enumerate(values):
-        if v not in table:
-            table.append(v)
-        remap[k] = table.index(v)
+        remap[k] = table.setdefault(v, len(table))
     return remap[codes].astype(np.int32), tuple(table)

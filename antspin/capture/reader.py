@@ -13,27 +13,57 @@ import numpy as np
 
 from ..reads import Reads
 from ..scene import Scene
-from .csvtable import _codes, _csv_table, _finite, _require
+from .csvtable import _arrow_columns, _check_text, _code_table, _codes, _csv_table, _finite, _require
 from .jsondoc import _cut, _json_document, _show
 from .schema import scene_from_json
 from .types import MOTION_HEADER, READS_HEADER, VERSION, Capture, CaptureError
 
+_READS_NUMERIC = ("t", "rssi_dbm", "phase_rad", "doppler_hz", "channel_mhz")
 
-def _parse_reads(file: Path, data: bytes, scene: Scene, warnings: list[str]) -> Reads:
-    numeric = ("t", "rssi_dbm", "phase_rad", "doppler_hz", "channel_mhz")
-    df = _csv_table(file, data, READS_HEADER, numeric, warnings)
-    extra = [c for c in df if c not in READS_HEADER]
-    if extra:
-        warnings.append(f"{file}: ignoring unknown columns {extra}")
+
+def _fast_reads(file: Path, data: bytes, antenna_ids: tuple[str, ...], min_bytes: int | None = None):
+    """reads.csv's columns by pyarrow (`_arrow_columns`) when the file is well formed:
+    (t, rssi, antenna codes and table, EPC codes and table, phase, doppler, channel), or
+    None for `_parse_reads`' careful path to read it and name what is wrong."""
+    cols = _arrow_columns(data, READS_HEADER, _READS_NUMERIC, min_bytes)
+    if cols is None:
+        return None
+    t, rssi = cols["t"], cols["rssi_dbm"]
+    if np.isnan(t).any() or np.isnan(rssi).any():
+        return None
+    if not all(np.isfinite(cols[c][~np.isnan(cols[c])]).all() for c in _READS_NUMERIC):
+        return None
+    try:
+        antenna, antenna_table = _code_table(file, *cols["antenna"], "antenna", antenna_ids, "antenna id")
+        epc, epcs = _code_table(file, *cols["epc"], "epc", None, "EPC", upper=True)
+    except CaptureError:
+        return None
+    return (t, rssi, antenna, antenna_table, epc, epcs, cols["phase_rad"], cols["doppler_hz"],
+            cols["channel_mhz"])
+
+
+def _parse_reads(file: Path, data: bytes, scene: Scene, warnings: list[str], arrow_bytes: int | None = None
+                 ) -> Reads:
+    """reads.csv, checked; ``arrow_bytes``: the size above which pyarrow tries first
+    (default `PYTHON_CSV_BYTES`; a property test sets 0 to compare the paths)."""
+    _check_text(file, data)
     antenna_ids = tuple(a.id for a in scene.antennas)
-    t = _require(file, df, "t", "time").astype(float)
-    rssi = _require(file, df, "rssi_dbm", "RSSI").astype(float)
-    antenna, antenna_table = _codes(file, df, "antenna", antenna_ids, "antenna id")
-    epc, epcs = _codes(file, df, "epc", None, "EPC", upper=True)
-    _finite(file, df, numeric)
-    phase = df["phase_rad"] % (2 * np.pi)
+    fast = _fast_reads(file, data, antenna_ids, arrow_bytes)
+    if fast is not None:
+        t, rssi, antenna, antenna_table, epc, epcs, phase, doppler, channel = fast
+    else:
+        df = _csv_table(file, data, READS_HEADER, _READS_NUMERIC, warnings)
+        extra = [c for c in df if c not in READS_HEADER]
+        if extra:
+            warnings.append(f"{file}: ignoring unknown columns {extra}")
+        t = _require(file, df, "t", "time").astype(float)
+        rssi = _require(file, df, "rssi_dbm", "RSSI").astype(float)
+        antenna, antenna_table = _codes(file, df, "antenna", antenna_ids, "antenna id")
+        epc, epcs = _codes(file, df, "epc", None, "EPC", upper=True)
+        _finite(file, df, _READS_NUMERIC)
+        phase, doppler, channel = df["phase_rad"], df["doppler_hz"], df["channel_mhz"]
+    phase = phase % (2 * np.pi)
     phase[phase == 2 * np.pi] = 0.0  # (-1e-20 % 2 pi rounds to 2 pi: [0, 2 pi) it is)
-    doppler, channel = df["doppler_hz"], df["channel_mhz"]
 
     # Every read must fall inside a spin of the antenna it names.
     inside = np.zeros(t.size, dtype=bool)
