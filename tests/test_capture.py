@@ -50,6 +50,30 @@ def test_round_trip(cap_dir):
     assert back.scene.planes[0].normal.tolist() == [0.0, -1.0, 0.0]
 
 
+def test_a_batch_is_written_as_the_row_writer_rounds_it(tmp_path):
+    """The batch writer (pyarrow's, in C++) gives back what ``%.6f`` of every number would:
+    the same values to the last bit, NaN as an empty field, the EPC and antenna tables."""
+    from antspin.reads import Reads
+
+    rng = np.random.default_rng(7)
+    n = 20_000
+    values = [np.sort(rng.uniform(2, 122, n)), rng.uniform(-80, -30, n), rng.uniform(0, 2 * np.pi, n),
+              np.where(rng.random(n) < 0.3, np.nan, rng.normal(0, 2, n)),
+              902.75 + 0.5 * rng.integers(0, 50, n)]
+    values[1][::97] = np.round(values[1][::97] * 2) / 2  # the half-dB steps readers report
+    reads = Reads(values[0], np.zeros(n, dtype=np.int32), rng.integers(0, 3, n).astype(np.int32), values[1],
+                  values[2], values[3], values[4], ("A",), ("E2AA", "E2BB", "E2CC"))
+    scene = S.scene_2d()
+    with CaptureWriter(tmp_path / "cap", scene) as w:
+        w.write_many(reads)
+    back = read_capture(tmp_path / "cap").reads
+    for got, sent in zip((back.t_s, back.rssi_dbm, back.phase_rad, back.doppler_hz, back.channel_mhz), values,
+                         strict=True):
+        expected = np.array([float(f"{x:.6f}") if np.isfinite(x) else np.nan for x in sent])
+        np.testing.assert_array_equal(got, expected)
+    assert [back.epcs[k] for k in back.epc] == [reads.epcs[k] for k in reads.epc]
+
+
 def test_unknown_keys_are_kept_and_ignored(cap_dir, tmp_path):
     edit_json(cap_dir, lambda d: (d.update(future={"x": 1}), d["tags"][0].update(colour="red"),
                                   d["antennas"][0].update(serial="123")))

@@ -1,5 +1,7 @@
 """Writing captures: `CaptureWriter` appends and flushes reads as they arrive (a spin cut
-short still leaves a valid capture); `write_capture` writes a whole one in one go.
+short still leaves a valid capture); `write_capture` writes a whole one in one go. A batch
+of columns is formatted by pyarrow's CSV writer in C++ (numbers rounded to 6 decimals,
+written shortest), not row by row in Python.
 """
 
 from __future__ import annotations
@@ -12,7 +14,6 @@ from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from ..reads import Read, Reads
 from ..scene import Scene, Tag
@@ -27,6 +28,27 @@ def _fmt(x: float, digits: int) -> str:
 def _read_row(r: Read) -> str:
     return (f"{r.t_s:.6f},{r.antenna},{r.epc.upper()},{r.rssi_dbm:.2f},{_fmt(r.phase_rad, 6)},"
             f"{_fmt(r.doppler_hz, 3)},{_fmt(r.channel_mhz, 3)}\n")
+
+
+def _csv_rows(reads: Reads) -> bytes:
+    """reads.csv's rows for a batch of columns: numbers to 6 decimals (empty where NaN),
+    antenna and EPC from their tables."""
+    import pyarrow as pa
+    from pyarrow import csv as pacsv
+
+    def number(x: np.ndarray) -> pa.Array:
+        return pa.array(np.round(np.asarray(x, dtype=float), 6), from_pandas=True)  # NaN -> empty
+
+    def text(codes: np.ndarray, table: tuple[str, ...]) -> pa.Array:
+        return pa.DictionaryArray.from_arrays(pa.array(np.asarray(codes, dtype=np.int32)), pa.array(table))
+
+    columns = [number(reads.t_s), text(reads.antenna, reads.antenna_ids), text(reads.epc, reads.epcs),
+               number(reads.rssi_dbm), number(reads.phase_rad), number(reads.doppler_hz),
+               number(reads.channel_mhz)]
+    out = pa.BufferOutputStream()
+    pacsv.write_csv(pa.table(columns, names=list(READS_HEADER)), out,
+                    write_options=pacsv.WriteOptions(include_header=False, quoting_style="none"))
+    return out.getvalue().to_pybytes()
 
 
 def _atomic_write(file: Path, text: str) -> None:
@@ -48,8 +70,8 @@ class CaptureWriter:
         self.scene = scene
         self._fsync = fsync
         _atomic_write(self.folder / "capture.json", json.dumps(scene_to_json(scene), indent=2) + "\n")
-        self._reads = open(self.folder / "reads.csv", "w", encoding="utf-8", newline="")
-        self._reads.write(",".join(READS_HEADER) + "\n")
+        self._reads = open(self.folder / "reads.csv", "wb")
+        self._reads.write((",".join(READS_HEADER) + "\n").encode())
         self._motion: io.TextIOBase | None = None
         self._seen: set[str] = set()
         self.count = 0
@@ -62,7 +84,7 @@ class CaptureWriter:
 
     def write(self, read: Read) -> None:
         """Append one read and flush it to disk."""
-        self._reads.write(_read_row(read))
+        self._reads.write(_read_row(read).encode())
         self._seen.add(read.epc.upper())
         self.count += 1
         self._flush()
@@ -70,19 +92,12 @@ class CaptureWriter:
     def write_many(self, reads: Iterable[Read] | Reads) -> None:
         """Append a batch (single reads, or columns from a simulator) with one flush."""
         if isinstance(reads, Reads):
-            buf = io.StringIO()
-            frame = pd.DataFrame({
-                "t": reads.t_s, "antenna": np.asarray(reads.antenna_ids, dtype=object)[reads.antenna],
-                "epc": np.asarray(reads.epcs, dtype=object)[reads.epc], "rssi_dbm": reads.rssi_dbm,
-                "phase_rad": reads.phase_rad, "doppler_hz": reads.doppler_hz,
-                "channel_mhz": reads.channel_mhz})
-            frame.to_csv(buf, header=False, index=False, float_format="%.6f", lineterminator="\n")
-            self._reads.write(buf.getvalue())
+            self._reads.write(_csv_rows(reads))
             self._seen.update(reads.epcs[k] for k in np.unique(reads.epc))
             self.count += len(reads)
         else:
             rows = [_read_row(r) for r in reads]
-            self._reads.write("".join(rows))
+            self._reads.write("".join(rows).encode())
             self._seen.update(r.epc.upper() for r in reads)
             self.count += len(rows)
         self._flush()
