@@ -47,8 +47,17 @@ _EDGE = math.radians(85.0)
 
 def pattern_db(x_rad: np.ndarray, q: float) -> np.ndarray:
     """Two-way power pattern 10 q log10 cos x (dB), x from the lobe's centre."""
-    c = np.cos(np.clip(np.abs(x_rad), 0.0, _EDGE))
-    return 10.0 * q * np.log10(c)
+    return _pattern_in_place(np.array(x_rad, dtype=float), q)
+
+
+def _pattern_in_place(x: np.ndarray, q) -> np.ndarray:
+    """`pattern_db` written over ``x`` (a float array of the caller's own), without temporaries."""
+    np.abs(x, out=x)
+    np.minimum(x, _EDGE, out=x)
+    np.cos(x, out=x)
+    np.log10(x, out=x)
+    x *= 10.0 * np.asarray(q, dtype=float)
+    return x
 
 
 def pattern_slope_db(x_rad: np.ndarray, q: float) -> np.ndarray:
@@ -147,7 +156,8 @@ class _Lobes:
         """For every lobe and candidate centre (``phis``: lobes x centres): the weighted cost
         with A and the carrier offsets solved (two alternations of the ridge-regularised
         normal equations), the residuals, A and the offsets."""
-        R = self.r[:, None, :] - pattern_db(self.az[:, None, :] - phis[:, :, None], q[:, None, None])
+        R = _pattern_in_place(self.az[:, None, :] - phis[:, :, None], q[:, None, None])
+        np.subtract(self.r[:, None, :], R, out=R)
         sw = w.sum(axis=1)[:, None]
         idx = self.carrier_index(phis.shape[1])
         wc = self.by_carrier(w[:, None, :], self.carrier_index(1))  # weight per carrier

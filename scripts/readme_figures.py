@@ -467,9 +467,10 @@ def section_speed(r: Reports) -> str:
              f"of {sim_best[1]}; Rerun logging: best of {rerun_best[1]} (its floor: best of "
              f"{rerun_floor[2]}); the live latency: one run (`reports/bench-throughput.md`, "
              "`reports/bench-viewer.md`). Each time is also a ratio, \"× floor\", to a floor timed in "
-             "the same run on the same reads: plain `pandas.read_csv` of the capture's reads.csv for "
-             "loading, locating and logging, pandas `DataFrame.to_csv` of the same table for writing. "
-             "This virtual machine is noisy, and slower machines give other seconds: compare the ratios."),
+             "the same run on the same reads: `pyarrow.csv.read_csv` (multi-threaded) of the capture's "
+             "reads.csv for loading, locating and logging, `pyarrow.csv.write_csv` of the same table for "
+             "writing. This virtual machine is noisy, and slower machines give other seconds: compare "
+             "the ratios."),
         "",
         "| step | seconds | reads/s | × floor |",
         "|---|---:|---:|---:|",
@@ -481,6 +482,15 @@ def section_speed(r: Reports) -> str:
                f"{total['x floor']} ({flushed['x floor']}) |")
     out.append(f"| simulate {sim_head[1]} tags in one {sim_head[2]} s spin ({sim_best[2]} reads) | "
                f"{sim['seconds']} | {sim['reads/s']} | {sim['x floor']} |")
+    heading = next((k for k in t.tables if k.startswith("Whole processes, ")), None)
+    procs = t.table(heading) if heading else []  # (none in a report from before them)
+    if procs:
+        heading = heading.removeprefix("Whole processes, ")
+        out += ["", para(f"Whole processes, as a user runs them ({heading}): "
+                         "each against a Python process that only reads the same reads.csv with "
+                         "`pyarrow.csv.read_csv`, run in turn with it."), "",
+                "| command | seconds | reads/s | × floor |", "|---|---:|---:|---:|"]
+        out += [f"| {r[0]} | {r[1]} | {r[2]} | {r[4]} |" for r in procs[1:]]
     lat = {k: v.row("Live spin", k) for k in ("median", "p95", "max")}
     out += [
         "",

@@ -1,10 +1,11 @@
 """Speed: ``antspin bench throughput`` (``reports/bench-throughput.md``).
 
 Write, load and locate the 1,000-tag x 500-read `captures.throughput_capture` (reads/s
-per method), and simulate the 1,000 tags of `captures.one_spin_scene` in one spin. Each
-time is also a ratio to a floor timed in turn with it on the same reads (`csv_floor`:
-``pandas.read_csv`` of the same reads.csv), so a slower machine moves the seconds but
-hardly the ratios.
+per method), in-process and as whole ``antspin`` processes, and simulate the 1,000 tags of
+`captures.one_spin_scene` in one spin. Each time is also a ratio to a floor timed in turn
+with it on the same reads, so a slower machine moves the seconds but hardly the ratios:
+reading is ``pyarrow.csv.read_csv`` of the same reads.csv (in-process, or a whole Python
+process that does only that), writing ``pyarrow.csv.write_csv`` of the same table.
 """
 
 from __future__ import annotations
@@ -12,13 +13,15 @@ from __future__ import annotations
 import math
 import os
 import platform
+import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from functools import partial
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from antspin.capture import read_capture, write_capture
 from antspin.methods import METHODS, get_method
@@ -26,10 +29,69 @@ from antspin.methods import METHODS, get_method
 from .captures import one_spin_scene, throughput_capture
 
 
+def read_floor(folder: Path) -> None:
+    """The floor for loading, locating and logging a capture: pyarrow's multi-threaded CSV
+    reader on its reads.csv, every read parsed once, nothing checked."""
+    from pyarrow import csv as pacsv
+
+    pacsv.read_csv(folder / "reads.csv")
+
+
 def csv_floor(folder: Path, repeat: int = 3) -> float:
-    """The floor for loading, locating and logging a capture: seconds (best of ``repeat``)
-    for plain ``pandas.read_csv`` of its reads.csv, i.e. parsing every read once, nothing else."""
-    return _best_of(lambda: pd.read_csv(folder / "reads.csv"), repeat)
+    """Seconds (best of ``repeat``) of `read_floor`."""
+    return _best_of(lambda: read_floor(folder), repeat)
+
+
+def _arrow_table(folder: Path):
+    from pyarrow import csv as pacsv
+
+    return pacsv.read_csv(folder / "reads.csv")
+
+
+def _write_floor(table, file: Path) -> None:
+    from pyarrow import csv as pacsv
+
+    pacsv.write_csv(table, file)
+
+
+#: What a whole process runs: ``antspin ARGS`` by its console script, the floor as Python.
+_FLOOR_PROCESS = "import sys, pyarrow.csv as c; c.read_csv(sys.argv[1])"
+
+
+def _process_s(argv: list[str]) -> float:
+    t0 = time.perf_counter()
+    subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - t0
+
+
+def _antspin() -> list[str]:
+    """The console script beside this interpreter (``.venv/bin/antspin``), else ``-m app.cli``."""
+    script = Path(sys.executable).with_name("antspin")
+    return [str(script)] if script.exists() else [sys.executable, "-m", "app.cli"]
+
+
+def bench_processes(folder: Path, n_reads: int, repeat: int = 5) -> str:
+    """Markdown: whole ``antspin`` processes (start, import, read, locate, print) against a
+    Python process that only reads reads.csv with pyarrow, medians of ``repeat``, in turn."""
+    floor_argv = [sys.executable, "-c", _FLOOR_PROCESS, str(folder / "reads.csv")]
+    runs = [("`antspin --help`", ["--help"], None), ("`antspin methods`", ["methods"], None)]
+    runs += [(f"`antspin locate --method {m}`", ["locate", str(folder), "--method", m, "--json", "-"],
+              n_reads) for m in ("paper", "multichannel", "fused")]
+    rows = []
+    for label, args, n in runs:
+        times, floors = [], []
+        for _ in range(repeat if n is None or "fused" not in label else max(1, repeat // 2)):
+            floors.append(_process_s(floor_argv))
+            times.append(_process_s(_antspin() + args))
+        rows.append((label, statistics.median(times), n, statistics.median(floors)))
+    few = max(1, repeat // 2)
+    lines = [f"### Whole processes, {n_reads:,} reads (median of {repeat}; `fused`: of {few})",
+             "", "| command | seconds | reads/s | floor s | x floor |", "|---|---:|---:|---:|---:|"]
+    lines += [f"| {label} | {dt:.3f} | {(f'{n / dt:,.0f}' if n else '')} | {fl:.3f} | {dt / fl:.1f} |"
+              for label, dt, n, fl in rows]
+    lines += ["", "Floor: a Python process that imports pyarrow and reads the same reads.csv with "
+              "`pyarrow.csv.read_csv`, run in turn with each command."]
+    return "\n".join(lines)
 
 
 def _best_of(fn, repeat: int) -> float:
@@ -62,10 +124,10 @@ def bench_throughput(repeat: int = 3) -> str:
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "cap"
         dt = _best_of(lambda: write_capture(folder, cap), 1)
-        table = pd.read_csv(folder / "reads.csv")
-        floor = _best_of(lambda: table.to_csv(Path(tmp) / "floor.csv", index=False), 1)
+        table = _arrow_table(folder)
+        floor = _best_of(lambda: _write_floor(table, Path(tmp) / "floor.csv"), 1)
         rows.append(("write capture", dt, n, floor))
-        read_csv = partial(pd.read_csv, folder / "reads.csv")
+        read_csv = partial(read_floor, folder)
         dt, floor = _best_with_floor(lambda: read_capture(folder), read_csv, repeat)
         rows.append(("load capture", dt, n, floor))
         loaded = read_capture(folder)
@@ -73,22 +135,22 @@ def bench_throughput(repeat: int = 3) -> str:
             method = get_method(name)
             dt, floor = _best_with_floor(lambda m=method: m.locate(loaded), read_csv, repeat)
             rows.append((f"locate `{name}`", dt, n, floor))
+        processes = bench_processes(folder, n)
     big = throughput_capture(n_tags=2000)
     with tempfile.TemporaryDirectory() as tmp:
         folder = write_capture(Path(tmp) / "big", big)
-        dt, floor = _best_with_floor(lambda: read_capture(folder), partial(pd.read_csv, folder / "reads.csv"),
-                                     repeat)
+        dt, floor = _best_with_floor(lambda: read_capture(folder), partial(read_floor, folder), repeat)
         rows.append((f"load capture, {len(big.reads):,} reads", dt, len(big.reads), floor))
     lines = [f"### Throughput: {len(cap.scene.targets)} tags x 500 reads = {n:,} reads",
              "", f"Machine: {machine()}. Best of {repeat} (writes: best of 1).", "",
              "| step | seconds | reads/s | floor s | x floor |", "|---|---:|---:|---:|---:|"]
     lines += [f"| {step} | {dt:.3f} | {k / dt:,.0f} | {fl:.3f} | {dt / fl:.1f} |" for step, dt, k, fl in rows]
     lines += ["", "Floors, timed in turn with each step on the same reads:", "",
-              "- write: pandas `DataFrame.to_csv` of the same table (reads.csv as `pandas.read_csv` "
+              "- write: `pyarrow.csv.write_csv` of the same table (reads.csv as `pyarrow.csv.read_csv` "
               "gives it back);",
-              "- load and locate: plain `pandas.read_csv` of the same reads.csv (every read parsed once, "
+              "- load and locate: `pyarrow.csv.read_csv` of the same reads.csv (every read parsed once, "
               "nothing checked)."]
-    return "\n".join(lines) + "\n\n" + bench_simulate(repeat)
+    return "\n".join(lines) + "\n\n" + processes + "\n\n" + bench_simulate(repeat)
 
 
 def bench_simulate(repeat: int = 3) -> str:

@@ -28,7 +28,7 @@ from .speed import csv_floor
 
 def bench_rerun(repeat: int = 1) -> str:
     """Markdown: time to log the 1,000-tag x 500-read throughput capture (`throughput_capture`),
-    and each part's ratio to ``pandas.read_csv`` of the same reads.csv, timed in the same run."""
+    and each part's ratio to ``pyarrow.csv.read_csv`` of the same reads.csv, timed in the same run."""
     cap = throughput_capture()
     est = get_method("paper").locate(cap)
     best: dict[str, float] | None = None
@@ -47,7 +47,7 @@ def bench_rerun(repeat: int = 1) -> str:
             "|---|---:|---:|"]
     rows += [f"| {k} | {v:.3f} | {v / floor:.1f} |" for k, v in best.items()]
     rows.append(f"\nReads logged per second: {n / best['total+flush']:,.0f}.")
-    rows.append(f"\nFloor: plain `pandas.read_csv` of the same capture's reads.csv (every read parsed once), "
+    rows.append(f"\nFloor: `pyarrow.csv.read_csv` of the same capture's reads.csv (every read parsed once), "
                 f"{floor:.3f} s, best of 3 in the same run.")
     return "\n".join(rows)
 
