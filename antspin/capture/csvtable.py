@@ -17,7 +17,6 @@ import re
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from .jsondoc import _show
 from .types import _HEX_ANY_CASE, CaptureError
@@ -77,6 +76,8 @@ def _check_text(file: Path, data: bytes) -> None:
 
 def _strict_numbers(file: Path, values: np.ndarray, name: str) -> np.ndarray:
     """A text column as floats, empty fields NaN; the first field not a number fails."""
+    import pandas as pd  # (the careful path only: the fast one never loads pandas)
+
     present = ~pd.isna(values)
     out = np.full(values.size, np.nan)
     if present.any():
@@ -115,6 +116,8 @@ def _python_columns(data: bytes, end: int, n_fields: int, nrows: int | None) -> 
 def _pandas_columns(data: bytes, end: int, n_fields: int, nrows: int | None,
                     is_numeric: list[bool]) -> tuple[list[np.ndarray], bool]:
     """The columns, numbers parsed in C where every one is a number; else all as text."""
+    import pandas as pd  # (the careful path only: the fast one never loads pandas)
+
     kwargs = dict(header=None, names=list(range(n_fields)), skiprows=1,  # (names: a blank
                   skip_blank_lines=False, keep_default_na=False,          # line 2 is a row)
                   na_values=[""], engine="c", nrows=nrows, encoding="utf-8-sig",
@@ -178,6 +181,34 @@ def _csv_table(file: Path, data: bytes, header: tuple[str, ...], numeric: tuple[
     return {c: col[:last] for c, col in zip(columns, cols, strict=True)}
 
 
+def _valid(arr) -> np.ndarray | None:
+    """An Arrow array's validity bitmap as booleans (None: no nulls)."""
+    bitmap = arr.buffers()[0]
+    if bitmap is None or arr.null_count == 0:
+        return None
+    bits = np.unpackbits(np.frombuffer(bitmap, dtype=np.uint8), bitorder="little")
+    return bits[arr.offset:arr.offset + len(arr)].astype(bool)
+
+
+def _numbers(arr) -> np.ndarray:
+    """A float64 Arrow array as numpy, NaN where null. (From its buffers: pyarrow's own
+    to_numpy would import pandas, a third of a second.)"""
+    out = np.frombuffer(arr.buffers()[1], dtype=np.float64, count=arr.offset + len(arr))[arr.offset:].copy()
+    valid = _valid(arr)
+    if valid is not None:
+        out[~valid] = np.nan
+    return out
+
+
+def _indices(arr) -> np.ndarray:
+    """An int32 Arrow array (dictionary indices) as numpy, -1 where null."""
+    out = np.frombuffer(arr.buffers()[1], dtype=np.int32, count=arr.offset + len(arr))[arr.offset:].copy()
+    valid = _valid(arr)
+    if valid is not None:
+        out[~valid] = -1
+    return out
+
+
 _Columns = dict[str, "np.ndarray | tuple[np.ndarray, list[str]]"]
 
 
@@ -216,7 +247,7 @@ def _arrow_columns(data: bytes, header: tuple[str, ...], numeric: tuple[str, ...
     for c in header:
         col = table.column(c)
         if c in numeric:
-            values = col.to_numpy()  # (nulls come out NaN)
+            values = np.concatenate([_numbers(ch) for ch in col.chunks]) if col.num_chunks else np.empty(0)
             if col.null_count != np.count_nonzero(np.isnan(values)):
                 return None  # a field spelled 'nan': the careful path refuses it by name
             out[c] = values
@@ -224,7 +255,7 @@ def _arrow_columns(data: bytes, header: tuple[str, ...], numeric: tuple[str, ...
         chunks = [ch for ch in col.chunks if len(ch)]
         if not chunks:
             return None
-        codes = np.concatenate([ch.indices.fill_null(-1).to_numpy() for ch in chunks]).astype(np.int32)
+        codes = np.concatenate([_indices(ch.indices) for ch in chunks])
         values = chunks[0].dictionary.to_pylist()
         # as pandas.factorize numbers them: by first appearance (values never read dropped)
         first = np.full(len(values) + 1, codes.size)
@@ -237,6 +268,8 @@ def _arrow_columns(data: bytes, header: tuple[str, ...], numeric: tuple[str, ...
 
 
 def _require(file: Path, df: dict[str, np.ndarray], name: str, what: str) -> np.ndarray:
+    import pandas as pd  # (the careful path only: the fast one never loads pandas)
+
     col = df[name]
     missing = pd.isna(col) if col.dtype == object else np.isnan(col)
     if missing.any():
@@ -257,6 +290,8 @@ def _finite(file: Path, df: dict[str, np.ndarray], names: tuple[str, ...]) -> No
 def _codes(file: Path, df: dict[str, np.ndarray], name: str, known: tuple[str, ...] | None,
            what: str, upper: bool = False) -> tuple[np.ndarray, tuple[str, ...]]:
     """Integer codes of a text column; ``known`` lists the allowed values (None: any hex)."""
+    import pandas as pd  # (the careful path only: the fast one never loads pandas)
+
     codes, uniques = pd.factorize(df[name])
     return _code_table(file, codes, list(uniques), name, known, what, upper)
 
