@@ -543,17 +543,24 @@ class FusedMethod(Method[FusedState]):
             return
         normal = None if plane is None else plane.normal / np.linalg.norm(plane.normal)
 
+        # what the residuals need that does not depend on the position, looked up once
+        terms = []
+        for ant, e, pl in obs:
+            d = e.details
+            ranged = (d["phase_range_m"], d["phase_range_sd_m"], d["phase_range_sd_wide_m"]) \
+                if "phase_range_m" in d else None
+            terms.append((ant, e, pl, ant.phase_centre_m(e.bearing_rad), math.radians(d["bearing_sd_deg"]),
+                          math.radians(d["bearing_sd_wide_deg"]), ranged))
+
         def residuals(p, wide=False):
             out = [] if normal is None else [float(normal @ (p - plane.point_m)) / PLANE_SD_M]
-            for ant, e, pl in obs:
-                c = ant.phase_centre_m(e.bearing_rad)
+            for ant, e, pl, c, sd_b, sd_b_wide, ranged in terms:
                 v = p - c
-                rng = float(np.linalg.norm(v))
-                out.append(float(wrap_pi(math.atan2(v[1], v[0]) - e.bearing_rad))
-                           / math.radians(e.details["bearing_sd_wide_deg" if wide else "bearing_sd_deg"]))
-                if "phase_range_m" in e.details:
-                    out.append((rng - e.details["phase_range_m"])
-                               / e.details["phase_range_sd_wide_m" if wide else "phase_range_sd_m"])
+                rng = math.sqrt(float(v.dot(v)))  # (np.linalg.norm's own sum, without its checks)
+                off = float(wrap_pi(math.atan2(v[1], v[0]) - e.bearing_rad))
+                out.append(off / (sd_b_wide if wide else sd_b))
+                if ranged is not None:
+                    out.append((rng - ranged[0]) / (ranged[2] if wide else ranged[1]))
                 if pl is not None:
                     pred = pl.predict_dbm(ant.id, rng, elevation_rad(ant, c, p))
                     out.append((e.peak_rssi_dbm - pred) / pl.sigma_db)

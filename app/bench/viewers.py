@@ -41,15 +41,39 @@ def bench_rerun(repeat: int = 1) -> str:
             if best is None or timings["total+flush"] < best["total+flush"]:
                 best = timings
             size = (Path(tmp) / "bench.rrd").stat().st_size
+        columns_floor = _send_columns_floor(Path(tmp) / "floor.rrd", cap.reads.t_s, repeat=3)
     n = len(cap.reads)
     rows = [f"### Rerun logging: {len(cap.scene.targets)} tags, {n:,} reads (`log_capture` to .rrd)", "",
-            f"Best of {max(1, repeat)}; .rrd size {size / 1e6:.1f} MB.", "", "| part | seconds | x floor |",
-            "|---|---:|---:|"]
-    rows += [f"| {k} | {v:.3f} | {v / floor:.1f} |" for k, v in best.items()]
+            f"Best of {max(1, repeat)}; .rrd size {size / 1e6:.1f} MB.", "",
+            "| part | seconds | x floor | x send_columns floor |", "|---|---:|---:|---:|"]
+    rows += [f"| {k} | {v:.3f} | {v / floor:.1f} | {v / columns_floor:.1f} |" for k, v in best.items()]
     rows.append(f"\nReads logged per second: {n / best['total+flush']:,.0f}.")
     rows.append(f"\nFloor: `pyarrow.csv.read_csv` of the same capture's reads.csv (every read parsed once), "
                 f"{floor:.3f} s, best of 3 in the same run.")
+    rows.append(f"\nsend_columns floor: one `send_columns` of {2 * n:,} scalars (an RSSI and a phase per "
+                "read, what the traces hold most of) on one entity to an .rrd, flushed, "
+                f"{columns_floor:.3f} s, best of 3 in the same run.")
     return "\n".join(rows)
+
+
+def _send_columns_floor(path: Path, t_s: np.ndarray, repeat: int) -> float:
+    """Seconds (best of ``repeat``) to log ``2 * len(t_s)`` scalars in one `send_columns` call
+    to an .rrd and flush it: the least logging the capture's reads can cost."""
+    import rerun as rr
+
+    from ..viewer.rerun_columns import Times
+
+    t = np.repeat(np.asarray(t_s, dtype=float), 2)
+    y = np.tile(np.array([-50.0, 1.0]), t.size // 2)
+    best = math.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        rec = rv.new_recording()
+        rec.save(str(path))
+        rec.send_columns("floor", indexes=[Times(t)], columns=rr.Scalars.columns(scalars=y))
+        rec.flush()
+        best = min(best, time.perf_counter() - t0)
+    return best
 
 
 def bench_live(scene_path: str | None = None, seconds: float = 40.0, speed: float = 1.0,
