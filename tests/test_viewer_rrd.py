@@ -45,10 +45,12 @@ def test_saved_live_spin_is_unpaced_and_about_the_size_of_its_capture(tmp_path, 
     """`antspin view SCENE.json --save X.rrd`: the spin is simulated as fast as possible, and
     the .rrd holds each entity in a chunk or two, not one chunk per entity and 0.1 s batch.
 
-    The bound: `antspin view CAPTURE --save` of the same reads (every read's time, RSSI,
-    colour and phase, plus the fitted traces) is 1.5x the capture's reads.csv; 2x leaves
-    room for what a live spin adds (a rotor sample and a lit-tags row per batch). Logged
-    one batch at a time it was 17x (28 MB: ~19,000 chunks of ~1.4 kB of header each)."""
+    The bound: 1.5x what `antspin view CAPTURE --save` writes for the same reads (every
+    read's time, RSSI, colour and phase, plus the fitted traces), room for what a live
+    spin adds (a rotor sample and a lit-tags row per batch). It was 2x the capture's
+    reads.csv while numbers were written with six decimals (1.62 MB; that recording is
+    2.15 MB), the same bytes; the reads.csv is shorter now. Logged one batch at a time the
+    live .rrd was 28 MB (~19,000 chunks of ~1.4 kB of header each)."""
     from rerun.chunk import RrdReader
 
     from antspin.capture import write_capture
@@ -57,7 +59,10 @@ def test_saved_live_spin_is_unpaced_and_about_the_size_of_its_capture(tmp_path, 
 
     scene, params = load_scene(SCENE)
     capture = simulate(scene, params, seed=1)  # the seed `view` uses by default
-    csv_bytes = (write_capture(tmp_path / "cap", capture) / "reads.csv").stat().st_size
+    offline = _parser().parse_args(["view", str(write_capture(tmp_path / "cap", capture)), "--save",
+                                    str(tmp_path / "offline.rrd")])
+    assert offline.func(offline) == 0
+    offline_bytes = (tmp_path / "offline.rrd").stat().st_size
     speeds = []
     real = live.LiveSpin
 
@@ -72,7 +77,7 @@ def test_saved_live_spin_is_unpaced_and_about_the_size_of_its_capture(tmp_path, 
     assert speeds == [math.inf]
     assert "as fast as possible" in capsys.readouterr().out
     size = out.stat().st_size
-    assert size < 2 * csv_bytes, f".rrd {size:,} B, reads.csv {csv_bytes:,} B"
+    assert size < 1.5 * offline_bytes, f".rrd {size:,} B, the capture's own {offline_bytes:,} B"
     chunks = collections.Counter()
     rows = collections.Counter()
     for c in RrdReader(out).stream():
