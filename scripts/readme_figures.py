@@ -486,11 +486,18 @@ def section_speed(r: Reports) -> str:
     procs = t.table(heading) if heading else []  # (none in a report from before them)
     if procs:
         heading = heading.removeprefix("Whole processes, ")
-        out += ["", para(f"Whole processes, as a user runs them ({heading}): "
-                         "each against a Python process that only reads the same reads.csv with "
-                         "`pyarrow.csv.read_csv`, run in turn with it."), "",
+        out += ["", para(f"Whole processes as a user runs them, on {heading}; each against a Python "
+                         "process that only reads the same reads.csv with `pyarrow.csv.read_csv`, run in "
+                         "turn with it:"), "",
                 "| command | seconds | reads/s | × floor |", "|---|---:|---:|---:|"]
         out += [f"| {r[0]} | {r[1]} | {r[2]} | {r[4]} |" for r in procs[1:]]
+    if "x send_columns floor" in total:
+        columns = v.line(r"^send_columns floor: one `send_columns` of ([\d,]+) scalars.*?flushed, ([\d.]+) s")
+        out += ["", para(f"Logging to Rerun is also {total['x send_columns floor']} × "
+                         f"({flushed['x send_columns floor']} × with the flush) one `send_columns` call of "
+                         f"{columns[1]} scalars, an RSSI and a phase per read, flushed to an .rrd "
+                         f"({columns[2]} s in the same run): the traces take most of it, one call per "
+                         "series of each tag.")]
     lat = {k: v.row("Live spin", k) for k in ("median", "p95", "max")}
     out += [
         "",

@@ -85,7 +85,7 @@ def bench_processes(folder: Path, n_reads: int, repeat: int = 5) -> str:
             times.append(_process_s(_antspin() + args))
         rows.append((label, statistics.median(times), n, statistics.median(floors)))
     few = max(1, repeat // 2)
-    lines = [f"### Whole processes, {n_reads:,} reads (median of {repeat}; `fused`: of {few})",
+    lines = [f"### Whole processes, {n_reads:,} reads, medians of {repeat} runs (`fused`: of {few})",
              "", "| command | seconds | reads/s | floor s | x floor |", "|---|---:|---:|---:|---:|"]
     lines += [f"| {label} | {dt:.3f} | {(f'{n / dt:,.0f}' if n else '')} | {fl:.3f} | {dt / fl:.1f} |"
               for label, dt, n, fl in rows]
