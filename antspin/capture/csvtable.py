@@ -210,61 +210,104 @@ def _indices(arr) -> np.ndarray:
 
 
 _Columns = dict[str, "np.ndarray | tuple[np.ndarray, list[str]]"]
+#: Beyond this size reads.csv is parsed block by block (peak memory: the numbers, not the
+#: file); below it all at once, on every core.
+STREAM_CSV_BYTES = 256 << 20
 
 
-def _arrow_columns(data: bytes, header: tuple[str, ...], numeric: tuple[str, ...],
+def _arrow_columns(source: bytes | Path, header: tuple[str, ...], numeric: tuple[str, ...],
                    min_bytes: int | None = None) -> _Columns | None:
-    """A long file whose header is exactly ``header``, read by pyarrow: numeric columns
-    float64 (NaN where empty), text ones (codes, values in order of first appearance; code
-    -1 where empty). None, leaving the file to `_csv_table`, unless every field parsed and
-    every number is one `_NUMBER` matches or an empty field (pyarrow also reads 'nan'), the
-    file ends with a line end (a cut-short last line is `_csv_table`'s to drop) and no
-    line is blank. Files up to ``min_bytes`` (default `PYTHON_CSV_BYTES`) are left too."""
-    end = data.find(b"\n")
-    small = len(data) <= (PYTHON_CSV_BYTES if min_bytes is None else min_bytes)
-    if small or end < 0 or not data.endswith(b"\n"):
+    """A long file (its bytes, or its path: then it is streamed, never held whole) whose
+    header is exactly ``header``, read by pyarrow in blocks, each turned into numpy at once:
+    numeric columns float64 (NaN where empty), text ones (codes, values in order of first
+    appearance; code -1 where empty). None, leaving the file to `_csv_table`, unless every
+    field parsed and every number is one `_NUMBER` matches or an empty field (pyarrow also
+    reads 'nan'), the file ends with a line end (a cut-short last line is `_csv_table`'s to
+    drop) and no line is blank. Files up to ``min_bytes`` (default `PYTHON_CSV_BYTES`) are
+    left too."""
+    small = PYTHON_CSV_BYTES if min_bytes is None else min_bytes
+    if isinstance(source, Path):
+        try:
+            size = source.stat().st_size
+            if size <= small:
+                return None
+            with open(source, "rb") as f:
+                head = f.readline(1 << 16)
+                f.seek(max(size - 1, 0))
+                last = f.read(1)
+                f.seek(0)
+                # pyarrow ends a row at a lone CR, which `_check_text` refuses: CRs go the careful way
+                while chunk := f.read(1 << 24):
+                    if b"\r" in chunk:
+                        return None
+        except OSError:
+            return None
+    else:
+        size, end = len(source), source.find(b"\n")
+        head, last = source[:end + 1], source[-1:]
+        if b"\r" in source:
+            return None
+    if size <= small or not head.endswith(b"\n") or last != b"\n":
         return None
-    first = data[:end].decode("utf-8-sig", errors="replace").rstrip("\r")
+    first = head.decode("utf-8-sig", errors="replace").rstrip("\r\n")
     if tuple(c.strip() for c in first.split(",")) != header:
         return None
     import pyarrow as pa
     from pyarrow import csv as pacsv
 
     text = pa.dictionary(pa.int32(), pa.string())
+    numbers: dict[str, list[np.ndarray]] = {c: [] for c in header if c in numeric}
+    codes: dict[str, list[np.ndarray]] = {c: [] for c in header if c not in numeric}
+    tables: dict[str, dict[str, int]] = {c: {} for c in codes}
+    options = dict(
+        read_options=pacsv.ReadOptions(skip_rows=1, column_names=list(header), block_size=1 << 22),
+        parse_options=pacsv.ParseOptions(quote_char=False, double_quote=False, escape_char=False,
+                                         newlines_in_values=False, ignore_empty_lines=False),
+        convert_options=pacsv.ConvertOptions(
+            column_types={c: (pa.float64() if c in numeric else text) for c in header},
+            null_values=[""], strings_can_be_null=True, quoted_strings_can_be_null=False))
+    where = str(source) if isinstance(source, Path) else pa.BufferReader(source)
     try:
-        table = pacsv.read_csv(
-            pa.py_buffer(data),
-            read_options=pacsv.ReadOptions(skip_rows=1, column_names=list(header)),
-            parse_options=pacsv.ParseOptions(quote_char=False, double_quote=False, escape_char=False,
-                                             newlines_in_values=False, ignore_empty_lines=False),
-            convert_options=pacsv.ConvertOptions(
-                column_types={c: (pa.float64() if c in numeric else text) for c in header},
-                null_values=[""], strings_can_be_null=True, quoted_strings_can_be_null=False))
+        # up to STREAM_CSV_BYTES all at once on every core, beyond that block by block
+        blocks = pacsv.open_csv(where, **options) if size > STREAM_CSV_BYTES else \
+            pacsv.read_csv(where, **options).to_batches()
+        for batch in blocks:
+            for c in numbers:
+                col = batch.column(c)
+                values = _numbers(col)
+                if col.null_count != np.count_nonzero(np.isnan(values)):
+                    return None  # a field spelled 'nan': the careful path refuses it by name
+                numbers[c].append(values)
+            for c in codes:
+                col = batch.column(c)
+                codes[c].append(_global_codes(_indices(col.indices), col.dictionary.to_pylist(), tables[c]))
+        del blocks
     except (pa.ArrowInvalid, pa.ArrowNotImplementedError, UnicodeDecodeError):
         return None
-    table = table.unify_dictionaries()
     out: _Columns = {}
     for c in header:
-        col = table.column(c)
-        if c in numeric:
-            values = np.concatenate([_numbers(ch) for ch in col.chunks]) if col.num_chunks else np.empty(0)
-            if col.null_count != np.count_nonzero(np.isnan(values)):
-                return None  # a field spelled 'nan': the careful path refuses it by name
-            out[c] = values
-            continue
-        chunks = [ch for ch in col.chunks if len(ch)]
-        if not chunks:
-            return None
-        codes = np.concatenate([_indices(ch.indices) for ch in chunks])
-        values = chunks[0].dictionary.to_pylist()
-        # as pandas.factorize numbers them: by first appearance (values never read dropped)
-        first = np.full(len(values) + 1, codes.size)
-        np.minimum.at(first, codes, np.arange(codes.size))  # (code -1: the last slot)
-        order = np.argsort(first[:-1], kind="stable")[:int(np.count_nonzero(first[:-1] < codes.size))]
-        renumber = np.full(len(values) + 1, -1, dtype=np.int32)
-        renumber[order] = np.arange(order.size, dtype=np.int32)
-        out[c] = (renumber[codes], [values[k] for k in order])
+        if c in numbers:
+            chunks = numbers.pop(c)  # (each column's blocks freed once joined)
+            out[c] = np.concatenate(chunks) if chunks else np.empty(0)
+        else:
+            if not tables[c]:
+                return None
+            out[c] = (np.concatenate(codes.pop(c)), list(tables[c]))
+        chunks = None
     return out
+
+
+def _global_codes(local: np.ndarray, values: list[str], table: dict[str, int]) -> np.ndarray:
+    """One block's dictionary codes (-1 where empty) as codes into ``table`` (value -> code,
+    in order of first appearance over the blocks so far, as pandas.factorize numbers them),
+    which it extends with the values this block shows first."""
+    first = np.full(len(values) + 1, local.size)
+    np.minimum.at(first, local, np.arange(local.size))  # (code -1: the last slot)
+    used = np.flatnonzero(first[:-1] < local.size)
+    renumber = np.full(len(values) + 1, -1, dtype=np.int32)
+    for k in used[np.argsort(first[used], kind="stable")]:
+        renumber[k] = table.setdefault(values[k], len(table))
+    return renumber[local]
 
 
 def _require(file: Path, df: dict[str, np.ndarray], name: str, what: str) -> np.ndarray:

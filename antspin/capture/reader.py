@@ -21,7 +21,7 @@ from .types import MOTION_HEADER, READS_HEADER, VERSION, Capture, CaptureError
 _READS_NUMERIC = ("t", "rssi_dbm", "phase_rad", "doppler_hz", "channel_mhz")
 
 
-def _fast_reads(file: Path, data: bytes, antenna_ids: tuple[str, ...], min_bytes: int | None = None):
+def _fast_reads(file: Path, data: bytes | Path, antenna_ids: tuple[str, ...], min_bytes: int | None = None):
     """reads.csv's columns by pyarrow (`_arrow_columns`) when the file is well formed:
     (t, rssi, antenna codes and table, EPC codes and table, phase, doppler, channel), or
     None for `_parse_reads`' careful path to read it and name what is wrong."""
@@ -42,13 +42,17 @@ def _fast_reads(file: Path, data: bytes, antenna_ids: tuple[str, ...], min_bytes
             cols["channel_mhz"])
 
 
-def _parse_reads(file: Path, data: bytes, scene: Scene, warnings: list[str], arrow_bytes: int | None = None
-                 ) -> Reads:
-    """reads.csv, checked; ``arrow_bytes``: the size above which pyarrow tries first
-    (default `PYTHON_CSV_BYTES`; a property test sets 0 to compare the paths)."""
-    _check_text(file, data)
+def _parse_reads(file: Path, data: bytes | Path, scene: Scene, warnings: list[str],
+                 arrow_bytes: int | None = None) -> Reads:
+    """reads.csv (its bytes, or its path: pyarrow streams it, and only a file it steps
+    aside from is read whole), checked; ``arrow_bytes``: the size above which pyarrow tries
+    first (default `PYTHON_CSV_BYTES`; a property test sets 0 to compare the paths)."""
     antenna_ids = tuple(a.id for a in scene.antennas)
     fast = _fast_reads(file, data, antenna_ids, arrow_bytes)
+    if fast is None and isinstance(data, Path):
+        data = _read_bytes(data)
+    if fast is None:
+        _check_text(file, data)
     if fast is not None:
         t, rssi, antenna, antenna_table, epc, epcs, phase, doppler, channel = fast
     else:
@@ -125,9 +129,10 @@ def read_scene(path: str | Path) -> Scene:
     return parse_scene(_read_bytes(file), file)
 
 
-def parse_capture(capture_json: bytes | str, reads_csv: bytes | None,
+def parse_capture(capture_json: bytes | str, reads_csv: bytes | Path | None,
                   motion_csv: bytes | None = None, folder: str | Path = ".") -> Capture:
-    """A capture from the contents of its files (``None``: the file is absent).
+    """A capture from the contents of its files (``None``: the file is absent; reads.csv
+    may also be given by its path, to be streamed).
 
     What `read_capture` does once it has read the files; ``folder`` names them in errors.
     """
@@ -141,7 +146,8 @@ def parse_capture(capture_json: bytes | str, reads_csv: bytes | None,
                         "this version knows")
     if reads_csv is None:
         raise CaptureError(folder / "reads.csv", "file not found (every capture needs reads.csv)")
-    reads = _parse_reads(folder / "reads.csv", bytes(reads_csv), scene, warnings)
+    reads = _parse_reads(folder / "reads.csv", reads_csv if isinstance(reads_csv, Path) else bytes(reads_csv),
+                         scene, warnings)
     known = {t.epc for t in scene.tags}
     stray = sorted(set(reads.epcs) - known)
     if stray:
@@ -164,5 +170,18 @@ def read_capture(path: str | Path) -> Capture:
         raise CaptureError(file, f"file not found: {folder} is not a capture folder{hint}")
     capture_json = _read_bytes(file)
     reads, motion = folder / "reads.csv", folder / "motion.csv"
-    return parse_capture(capture_json, _read_bytes(reads) if reads.exists() else None,
+    if reads.exists():
+        _check_readable(reads)  # (as reading it whole would, before capture.json is parsed)
+    return parse_capture(capture_json, reads if reads.exists() else None,
                          _read_bytes(motion) if motion.exists() else None, folder)
+
+
+def _check_readable(file: Path) -> None:
+    """`_read_bytes`' errors for a file that will be streamed."""
+    try:
+        with open(file, "rb"):
+            pass
+    except FileNotFoundError:
+        raise CaptureError(file, "file not found") from None
+    except OSError as e:  # a folder, no permission, ...
+        raise CaptureError(file, f"cannot read ({e.strerror or e})") from None
