@@ -214,3 +214,31 @@ def test_spreadsheet_exports_load(cap_dir):
     (cap_dir / "capture.json").write_bytes("\ufeff".encode() + (cap_dir / "capture.json").read_bytes())
     cap = read_capture(cap_dir)
     assert len(cap.reads) == len(lines) - 1 and cap.warnings == []
+
+
+@pytest.mark.parametrize("stream", [False, True])
+def test_pyarrow_blocks_give_the_careful_reads(tmp_path, monkeypatch, stream):
+    """reads.csv in many small pyarrow blocks, streamed from the file or parsed at once:
+    the codes unified across blocks (EPCs numbered by first appearance), every column as
+    the careful path reads it."""
+    import antspin.capture.csvtable as csvtable
+    import antspin.capture.reader as reader
+
+    folder = write_capture(tmp_path / "cap", S.capture(S.scene_2d()))
+    monkeypatch.setattr(csvtable, "CSV_BLOCK_BYTES", 1 << 12)
+    monkeypatch.setattr(csvtable, "STREAM_CSV_BYTES", 0 if stream else 1 << 40)
+    blocks = (folder / "reads.csv").stat().st_size / csvtable.CSV_BLOCK_BYTES
+    assert blocks > 20
+    answered = []
+    real = reader._fast_reads
+    monkeypatch.setattr(reader, "_fast_reads", lambda *a: answered.append(real(*a)) or answered[-1])
+    fast = read_capture(folder)
+    assert answered and answered[0] is not None  # pyarrow read it
+    taken = []
+    monkeypatch.setattr(reader, "_fast_reads", lambda *a: taken.append(a) and None)
+    careful = read_capture(folder)
+    assert taken  # the careful path did run
+    for name in ("t_s", "antenna", "epc", "rssi_dbm", "phase_rad", "doppler_hz", "channel_mhz"):
+        a, b = getattr(fast.reads, name), getattr(careful.reads, name)
+        assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True), name
+    assert fast.reads.epcs == careful.reads.epcs and fast.warnings == careful.warnings

@@ -213,6 +213,8 @@ _Columns = dict[str, "np.ndarray | tuple[np.ndarray, list[str]]"]
 #: Beyond this size reads.csv is parsed block by block (peak memory: the numbers, not the
 #: file); below it all at once, on every core.
 STREAM_CSV_BYTES = 256 << 20
+#: pyarrow's block: the unit of its parallel parse and of what is in flight when streaming.
+CSV_BLOCK_BYTES = 4 << 20
 
 
 def _arrow_columns(source: bytes | Path, header: tuple[str, ...], numeric: tuple[str, ...],
@@ -260,7 +262,7 @@ def _arrow_columns(source: bytes | Path, header: tuple[str, ...], numeric: tuple
     codes: dict[str, list[np.ndarray]] = {c: [] for c in header if c not in numeric}
     tables: dict[str, dict[str, int]] = {c: {} for c in codes}
     options = dict(
-        read_options=pacsv.ReadOptions(skip_rows=1, column_names=list(header), block_size=1 << 22),
+        read_options=pacsv.ReadOptions(skip_rows=1, column_names=list(header), block_size=CSV_BLOCK_BYTES),
         parse_options=pacsv.ParseOptions(quote_char=False, double_quote=False, escape_char=False,
                                          newlines_in_values=False, ignore_empty_lines=False),
         convert_options=pacsv.ConvertOptions(

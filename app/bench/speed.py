@@ -94,6 +94,38 @@ def bench_processes(folder: Path, n_reads: int, repeat: int = 5) -> str:
     return "\n".join(lines)
 
 
+#: A whole process's peak memory, from the kernel (ru_maxrss of the child, KiB on Linux).
+_PEAK_PROCESS = ("import resource, subprocess, sys; subprocess.run(sys.argv[1:], check=True, "
+                 "stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL); "
+                 "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
+
+
+def bench_memory(n_tags: int = 20_000) -> str:
+    """Markdown: peak memory of ``antspin locate --method paper`` of a 10-million-read
+    capture (``n_tags`` x 500 reads), against the size of its numeric columns (five float64
+    and two int32 codes a read, 48 bytes)."""
+    big = throughput_capture(n_tags=n_tags)
+    n = len(big.reads)
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = write_capture(Path(tmp) / "huge", big)
+        del big
+        size = (folder / "reads.csv").stat().st_size
+        t0 = time.perf_counter()
+        out = subprocess.run([sys.executable, "-c", _PEAK_PROCESS, *_antspin(), "locate", str(folder),
+                              "--method", "paper", "--json", str(Path(tmp) / "est.json")],
+                             check=True, capture_output=True, text=True).stdout
+        wall = time.perf_counter() - t0
+    peak = int(out.split()[-1]) * 1024
+    columns = 48 * n
+    return "\n".join([
+        f"### Memory: {n:,} reads ({n_tags:,} tags x 500), `antspin locate --method paper`", "",
+        "| reads.csv | seconds | peak memory | per read | x numeric columns |", "|---:|---:|---:|---:|---:|",
+        f"| {size / 1e6:,.0f} MB | {wall:.1f} | {peak / 1e9:.2f} GB | {peak / n:.0f} B "
+        f"| {peak / columns:.1f} |",
+        "", "Peak: the process's maximum resident set (`getrusage`); numeric columns: 48 bytes a read "
+        "(time, RSSI, phase, Doppler, channel as float64, antenna and EPC as int32 codes)."])
+
+
 def _best_of(fn, repeat: int) -> float:
     best = math.inf
     for _ in range(repeat):
@@ -150,7 +182,7 @@ def bench_throughput(repeat: int = 3) -> str:
               "gives it back);",
               "- load and locate: `pyarrow.csv.read_csv` of the same reads.csv (every read parsed once, "
               "nothing checked)."]
-    return "\n".join(lines) + "\n\n" + processes + "\n\n" + bench_simulate(repeat)
+    return "\n\n".join(["\n".join(lines), processes, bench_memory(), bench_simulate(repeat)])
 
 
 def bench_simulate(repeat: int = 3) -> str:
