@@ -238,10 +238,12 @@ def _arrow_columns(source: bytes | Path, header: tuple[str, ...], numeric: tuple
                 f.seek(max(size - 1, 0))
                 last = f.read(1)
                 f.seek(0)
+                lines = 0
                 # pyarrow ends a row at a lone CR, which `_check_text` refuses: CRs go the careful way
                 while chunk := f.read(1 << 24):
                     if b"\r" in chunk:
                         return None
+                    lines += chunk.count(b"\n")
         except OSError:
             return None
     else:
@@ -249,6 +251,7 @@ def _arrow_columns(source: bytes | Path, header: tuple[str, ...], numeric: tuple
         head, last = source[:end + 1], source[-1:]
         if b"\r" in source:
             return None
+        lines = source.count(b"\n")
     if size <= small or not head.endswith(b"\n") or last != b"\n":
         return None
     first = head.decode("utf-8-sig", errors="replace").rstrip("\r\n")
@@ -258,9 +261,10 @@ def _arrow_columns(source: bytes | Path, header: tuple[str, ...], numeric: tuple
     from pyarrow import csv as pacsv
 
     text = pa.dictionary(pa.int32(), pa.string())
-    numbers: dict[str, list[np.ndarray]] = {c: [] for c in header if c in numeric}
-    codes: dict[str, list[np.ndarray]] = {c: [] for c in header if c not in numeric}
-    tables: dict[str, dict[str, int]] = {c: {} for c in codes}
+    rows = lines - 1  # every line ends with LF, none is blank: the header and one row each
+    # the columns, filled block by block (no copy of the reads is ever held twice)
+    out: _Columns = {c: np.empty(rows) if c in numeric else np.empty(rows, dtype=np.int32) for c in header}
+    tables: dict[str, dict[str, int]] = {c: {} for c in header if c not in numeric}
     options = dict(
         read_options=pacsv.ReadOptions(skip_rows=1, column_names=list(header), block_size=CSV_BLOCK_BYTES),
         parse_options=pacsv.ParseOptions(quote_char=False, double_quote=False, escape_char=False,
@@ -269,33 +273,32 @@ def _arrow_columns(source: bytes | Path, header: tuple[str, ...], numeric: tuple
             column_types={c: (pa.float64() if c in numeric else text) for c in header},
             null_values=[""], strings_can_be_null=True, quoted_strings_can_be_null=False))
     where = str(source) if isinstance(source, Path) else pa.BufferReader(source)
+    at = 0
     try:
         # up to STREAM_CSV_BYTES all at once on every core, beyond that block by block
         blocks = pacsv.open_csv(where, **options) if size > STREAM_CSV_BYTES else \
             pacsv.read_csv(where, **options).to_batches()
         for batch in blocks:
-            for c in numbers:
+            n = batch.num_rows
+            if at + n > rows:
+                return None
+            for c in header:
                 col = batch.column(c)
-                values = _numbers(col)
-                if col.null_count != np.count_nonzero(np.isnan(values)):
-                    return None  # a field spelled 'nan': the careful path refuses it by name
-                numbers[c].append(values)
-            for c in codes:
-                col = batch.column(c)
-                codes[c].append(_global_codes(_indices(col.indices), col.dictionary.to_pylist(), tables[c]))
+                if c in numeric:
+                    values = _numbers(col)
+                    if col.null_count != np.count_nonzero(np.isnan(values)):
+                        return None  # a field spelled 'nan': the careful path refuses it by name
+                else:
+                    values = _global_codes(_indices(col.indices), col.dictionary.to_pylist(), tables[c])
+                out[c][at:at + n] = values
+            at += n
         del blocks
     except (pa.ArrowInvalid, pa.ArrowNotImplementedError, UnicodeDecodeError):
         return None
-    out: _Columns = {}
-    for c in header:
-        if c in numbers:
-            chunks = numbers.pop(c)  # (each column's blocks freed once joined)
-            out[c] = np.concatenate(chunks) if chunks else np.empty(0)
-        else:
-            if not tables[c]:
-                return None
-            out[c] = (np.concatenate(codes.pop(c)), list(tables[c]))
-        chunks = None
+    if at != rows or not all(tables.values()):
+        return None
+    for c, table in tables.items():
+        out[c] = (out[c], list(table))
     return out
 
 

@@ -66,7 +66,8 @@ def _parse_reads(file: Path, data: bytes | Path, scene: Scene, warnings: list[st
         epc, epcs = _codes(file, df, "epc", None, "EPC", upper=True)
         _finite(file, df, _READS_NUMERIC)
         phase, doppler, channel = df["phase_rad"], df["doppler_hz"], df["channel_mhz"]
-    phase = phase % (2 * np.pi)
+    # (in place when the column is ours alone: on 10 M reads, 80 MB not allocated again)
+    phase = np.remainder(phase, 2 * np.pi, out=phase if fast is not None else None)
     phase[phase == 2 * np.pi] = 0.0  # (-1e-20 % 2 pi rounds to 2 pi: [0, 2 pi) it is)
 
     # Every read must fall inside a spin of the antenna it names.
@@ -82,12 +83,13 @@ def _parse_reads(file: Path, data: bytes | Path, scene: Scene, warnings: list[st
                            f"{_show(antenna_table[antenna[k]])} ({_cut(', '.join(spans))})",
                            line=k + 2, field="t")
 
-    order = np.argsort(t, kind="stable")
-    if np.any(np.diff(t) < 0):
-        n = int(np.sum(np.diff(t) < 0))
-        warnings.append(f"{file}: {n} rows out of time order; sorted by t")
+    backwards = t[1:] < t[:-1]
+    if backwards.any():
+        warnings.append(f"{file}: {int(backwards.sum())} rows out of time order; sorted by t")
+        order = np.argsort(t, kind="stable")
     else:
-        order = slice(None)
+        order = slice(None)  # (sorted already, as a writer leaves it: no copies)
+    del backwards
     return Reads(t[order], antenna[order], epc[order], rssi[order], phase[order], doppler[order],
                  channel[order], antenna_table, epcs)
 
