@@ -41,7 +41,7 @@ def plane_frame(origin_m: np.ndarray, plane: Plane) -> tuple[float, np.ndarray, 
     n = plane.normal
     signed = float(np.dot(plane.point_m - origin_m, n))
     y_axis = n * math.copysign(1.0, signed) if signed != 0 else n
-    x_axis = np.cross(y_axis, UP)
+    x_axis = np.array([y_axis[1], -y_axis[0], 0.0])  # Y x Z (np.cross's numbers, a tenth of its time)
     return abs(signed), y_axis, x_axis
 
 

@@ -205,8 +205,16 @@ def lobe_strength_dbm(t_s: np.ndarray, rssi_dbm: np.ndarray) -> float:
     in time order (the whole block's median when it has fewer reads)."""
     y = rssi_dbm[np.argsort(t_s, kind="stable")]
     if y.size < 5:
-        return float(np.median(y))
+        return median(y)
     return float(np.max(running_median5(y)))
+
+
+def median(x: np.ndarray) -> float:
+    """np.median of a short 1-D array of finite values, without its general machinery
+    (the same number: the middle value, or the mean of the two middle ones)."""
+    s = np.sort(np.asarray(x, dtype=float))
+    n = s.size
+    return float(s[n // 2]) if n % 2 else float((s[n // 2 - 1] + s[n // 2]) / 2)
 
 
 def running_median5(y: np.ndarray) -> np.ndarray:
@@ -266,7 +274,7 @@ def intercept_window(t_s: np.ndarray, rssi_dbm: np.ndarray, half_width_s: float
     RSSI comes in 0.5 dB steps, so the maximum is often shared by several reads; the
     window is centred on the median time of those reads rather than on the first of them.
     """
-    centre = float(np.median(t_s[rssi_dbm == rssi_dbm.max()]))
+    centre = median(t_s[rssi_dbm == rssi_dbm.max()])
     lo, hi = centre - half_width_s, centre + half_width_s
     return (t_s >= lo) & (t_s <= hi), (lo, hi)
 
@@ -286,7 +294,7 @@ def wavelet_denoise(rssi_dbm: np.ndarray, wavelet: str = "sym4", level: int = 3,
     if level < 1:
         return y.copy()
     coeffs = pywt.wavedec(y, w, mode="symmetric", level=level)
-    sigma = np.median(np.abs(coeffs[-1])) / 0.6745
+    sigma = median(np.abs(coeffs[-1])) / 0.6745
     if rule == "universal":
         lam = sigma * math.sqrt(2.0 * math.log(y.size))
     elif rule == "minimax":
@@ -332,7 +340,7 @@ def block_gap_s(spin: Spin, params: PeakParams, t_s: np.ndarray | None = None,
         top = t_s if rssi_dbm is None else t_s[rssi_dbm >= rssi_dbm.max() - params.gap_top_db]
         if top.size < 3:
             top = t_s
-        gap = max(gap, params.gap_median_factor * float(np.median(np.diff(top))))
+        gap = max(gap, params.gap_median_factor * median(np.diff(top)))
     return gap
 
 
