@@ -289,20 +289,31 @@ def wavelet_denoise(rssi_dbm: np.ndarray, wavelet: str = "sym4", level: int = 3,
     comes back unchanged.
     """
     y = np.asarray(rssi_dbm, dtype=float)
+    return wavelet_denoise_rows(y[None, :], wavelet, level, threshold, rule)[0]
+
+
+def wavelet_denoise_rows(rssi_dbm: np.ndarray, wavelet: str = "sym4", level: int = 3,
+                         threshold: str = "soft", rule: str = "universal") -> np.ndarray:
+    """`wavelet_denoise` of each row of ``rssi_dbm`` (rows of one length), each with its own
+    noise estimate and threshold: PyWavelets along the last axis, row by row the same numbers."""
+    y = np.asarray(rssi_dbm, dtype=float)
+    n = y.shape[1]
     w = pywt.Wavelet(wavelet)
-    level = min(level, pywt.dwt_max_level(y.size, w.dec_len))
+    level = min(level, pywt.dwt_max_level(n, w.dec_len))
     if level < 1:
         return y.copy()
-    coeffs = pywt.wavedec(y, w, mode="symmetric", level=level)
-    sigma = median(np.abs(coeffs[-1])) / 0.6745
+    coeffs = pywt.wavedec(y, w, mode="symmetric", level=level, axis=-1)
+    finest = np.sort(np.abs(coeffs[-1]), axis=1)
+    m = finest.shape[1]
+    sigma = (finest[:, m // 2] if m % 2 else (finest[:, m // 2 - 1] + finest[:, m // 2]) / 2) / 0.6745
     if rule == "universal":
-        lam = sigma * math.sqrt(2.0 * math.log(y.size))
+        lam = sigma * math.sqrt(2.0 * math.log(n))
     elif rule == "minimax":
-        lam = sigma * (0.3936 + 0.1829 * math.log2(y.size)) if y.size > 32 else 0.0
+        lam = sigma * (0.3936 + 0.1829 * math.log2(n)) if n > 32 else np.zeros_like(sigma)
     else:
         raise ValueError(f"threshold rule must be 'universal' or 'minimax', not {rule!r}")
-    coeffs[1:] = [pywt.threshold(c, lam, mode=threshold) for c in coeffs[1:]]
-    return pywt.waverec(coeffs, w, mode="symmetric")[: y.size]
+    coeffs[1:] = [pywt.threshold(c, lam[:, None], mode=threshold) for c in coeffs[1:]]
+    return pywt.waverec(coeffs, w, mode="symmetric", axis=-1)[:, :n]
 
 
 def fit_quadratic(t_s: np.ndarray, rssi_dbm: np.ndarray) -> tuple[float, float, float]:
@@ -313,11 +324,20 @@ def fit_quadratic(t_s: np.ndarray, rssi_dbm: np.ndarray) -> tuple[float, float, 
     """
     t = np.asarray(t_s, dtype=float)
     y = np.asarray(rssi_dbm, dtype=float)
-    s = [np.sum(t**k) for k in range(5)]
-    normal = np.array([[s[4], s[3], s[2]], [s[3], s[2], s[1]], [s[2], s[1], s[0]]])
-    rhs = np.array([np.sum(y * t * t), np.sum(y * t), np.sum(y)])
-    a, b, c = np.linalg.solve(normal, rhs)
+    a, b, c = fit_quadratic_rows(t[None, :], y[None, :])[0]
     return float(a), float(b), float(c)
+
+
+def fit_quadratic_rows(t_s: np.ndarray, rssi_dbm: np.ndarray) -> np.ndarray:
+    """`fit_quadratic` of each row (rows of one length): (a, b, c) per row. Raises
+    LinAlgError when any row's system is singular."""
+    t = np.asarray(t_s, dtype=float)
+    y = np.asarray(rssi_dbm, dtype=float)
+    s = [np.sum(t**k, axis=1) for k in range(5)]
+    normal = np.stack([np.stack([s[4], s[3], s[2]], -1), np.stack([s[3], s[2], s[1]], -1),
+                       np.stack([s[2], s[1], s[0]], -1)], -2)
+    rhs = np.stack([np.sum(y * t * t, axis=1), np.sum(y * t, axis=1), np.sum(y, axis=1)], -1)
+    return np.linalg.solve(normal, rhs[..., None])[..., 0]
 
 
 def quadratic_vertex(a: float, b: float, c: float) -> tuple[float, float]:
@@ -365,26 +385,60 @@ def fit_window(t_u: np.ndarray, rssi_dbm: np.ndarray, lobe: np.ndarray, centre_s
     """Fig. 9c-11 on the reads of ``lobe`` within ``half_width_s`` of ``centre_s``:
     wavelet denoising (Fig. 10), the Eq. 5-7 parabola and its vertex (Fig. 11), which must
     be a maximum inside the fitted reads."""
-    window = (centre_s - half_width_s, centre_s + half_width_s)
-    kept = lobe & (t_u >= window[0]) & (t_u <= window[1])
-    n = int(kept.sum())
-    if n < params.min_reads:
-        return _Try(kept, window, np.empty(0), 0.0, None, flag="too_few_reads",
-                    reason=f"{n} reads in the window around the maximum (need {params.min_reads})")
-    order = np.argsort(t_u[kept], kind="stable")
-    tk = t_u[kept][order]
-    yk = wavelet_denoise(rssi_dbm[kept][order], params.wavelet, params.level, params.threshold,
-                         params.threshold_rule)
-    t_ref = float(np.mean(tk))
-    distinct = np.unique(tk).size
+    return fit_windows([(t_u, rssi_dbm, lobe, centre_s, half_width_s)], params)[0]
+
+
+def fit_windows(items: list[tuple[np.ndarray, np.ndarray, np.ndarray, float, float]], params: PeakParams
+                ) -> list[_Try]:
+    """`fit_window` of many lobes, (t_u, RSSI, lobe, centre, half-width) each: the windows
+    with as many reads denoised and fitted together, each with the same numbers and the
+    same outcome as alone."""
+    out: list[_Try | None] = [None] * len(items)
+    by_size: dict[int, list] = {}
+    for i, (t_u, rssi_dbm, lobe, centre_s, half_width_s) in enumerate(items):
+        window = (centre_s - half_width_s, centre_s + half_width_s)
+        kept = lobe & (t_u >= window[0]) & (t_u <= window[1])
+        n = int(kept.sum())
+        if n < params.min_reads:
+            out[i] = _Try(kept, window, np.empty(0), 0.0, None, flag="too_few_reads",
+                          reason=f"{n} reads in the window around the maximum (need {params.min_reads})")
+            continue
+        order = np.argsort(t_u[kept], kind="stable")
+        by_size.setdefault(n, []).append((i, kept, window, t_u[kept][order], rssi_dbm[kept][order]))
+    for group in by_size.values():
+        tk = np.stack([g[3] for g in group])
+        yk = wavelet_denoise_rows(np.stack([g[4] for g in group]), params.wavelet, params.level,
+                                  params.threshold, params.threshold_rule)
+        t_ref = np.mean(tk, axis=1)
+        distinct = 1 + np.count_nonzero(np.diff(tk, axis=1) != 0, axis=1)
+        fit = distinct >= 3
+        coeffs = np.full((len(group), 3), np.nan)
+        try:
+            coeffs[fit] = fit_quadratic_rows(tk[fit] - t_ref[fit, None], yk[fit])
+            singular = np.zeros(len(group), dtype=bool)
+        except np.linalg.LinAlgError:  # (rare: find which, one at a time)
+            singular = np.zeros(len(group), dtype=bool)
+            for j in np.flatnonzero(fit):
+                try:
+                    coeffs[j] = fit_quadratic(tk[j] - t_ref[j], yk[j])
+                except np.linalg.LinAlgError:
+                    singular[j] = True
+        for j, (i, kept, window, *_) in enumerate(group):
+            out[i] = _window_outcome(kept, window, tk[j], yk[j], float(t_ref[j]), int(distinct[j]),
+                                     None if singular[j] else tuple(float(v) for v in coeffs[j]))
+    return out
+
+
+def _window_outcome(kept: np.ndarray, window: tuple[float, float], tk: np.ndarray, yk: np.ndarray,
+                    t_ref: float, distinct: int, coeffs: tuple[float, float, float] | None) -> _Try:
+    """`fit_window`'s verdict on a window's parabola (``coeffs`` None: the system was singular)."""
     if distinct < 3:  # a parabola needs three distinct times (coarse clocks)
         return _Try(kept, window, yk, t_ref, None, flag="fit_failed", reason=f"the window's reads "
                     f"have {distinct} distinct timestamp(s); a parabola needs 3")
-    try:
-        a, b, c = fit_quadratic(tk - t_ref, yk)
-    except np.linalg.LinAlgError:
+    if coeffs is None:
         return _Try(kept, window, yk, t_ref, None, flag="fit_failed",
                     reason="the least-squares system is singular")
+    a, b, c = coeffs
     if not a < 0:
         return _Try(kept, window, yk, t_ref, (a, b, c), flag="no_peak",
                     reason=f"the fitted parabola opens upward (a={a:.3g} dB/s^2)")
@@ -473,25 +527,62 @@ def fit_peak(t_s: np.ndarray, rssi_dbm: np.ndarray, spin: Spin,
              params: PeakParams = PeakParams()) -> PeakFit:
     """Run §5.2 on one tag's reads in one spin (times sorted, inside the spin), with the
     rescues of the module docstring where a step of the paper fails."""
-    t_s = np.asarray(t_s, dtype=float)
-    rssi_dbm = np.asarray(rssi_dbm, dtype=float)
+    return fit_peaks([(t_s, rssi_dbm)], spin, params)[0]
+
+
+@dataclass
+class _Lobe:
+    """A tag's reads of one spin made contiguous, its main lobe chosen and its Fig. 9c
+    window placed: what `fit_window` runs on."""
+
+    t_u: np.ndarray
+    rssi_dbm: np.ndarray
+    turn: float
+    block: np.ndarray
+    centre_s: float
+    notes: list
+
+
+def fit_peaks(tags: list[tuple[np.ndarray, np.ndarray]], spin: Spin, params: PeakParams = PeakParams()
+              ) -> list[PeakFit]:
+    """`fit_peak` of many tags of one spin: each lobe chosen and windowed on its own, the
+    windows' wavelet denoising and parabolas (Fig. 10-11) computed together (`fit_windows`),
+    the rescues one tag at a time. The same fits as one `fit_peak` each."""
     rate_deg_s = math.degrees(spin.rate_rad_s)
-    gap_s = block_gap_s(spin, params, t_s, rssi_dbm)
-    t_u, turn = unwrap_full_turn(t_s, spin, rssi_dbm, gap_s)
-    empty = np.zeros(t_s.size, dtype=bool)
-    if t_s.size < params.min_reads:
-        return PeakFit(None, None, None, 0.0, (math.nan, math.nan), t_u, rssi_dbm, empty, empty,
-                       np.empty(0), turn, "too_few_reads", f"{t_s.size} reads (need {params.min_reads})")
-    blocks = split_blocks(t_u, gap_s)
-    notes: list[tuple[str, str]] = []
-    if params.rescue:
-        block, note = choose_lobe(t_u, rssi_dbm, blocks, params, rate_deg_s)
-        notes += [note] if note else []
-    else:
-        block = blocks[int(np.argmax([b.sum() for b in blocks]))]
     half_width_s = params.window_deg / rate_deg_s
-    _, window = intercept_window(t_u, np.where(block, rssi_dbm, -np.inf), half_width_s)
-    got = fit_window(t_u, rssi_dbm, block, 0.5 * (window[0] + window[1]), half_width_s, params)
+    out: list[PeakFit | _Lobe] = []
+    for t_s, rssi_dbm in tags:
+        t_s = np.asarray(t_s, dtype=float)
+        rssi_dbm = np.asarray(rssi_dbm, dtype=float)
+        gap_s = block_gap_s(spin, params, t_s, rssi_dbm)
+        t_u, turn = unwrap_full_turn(t_s, spin, rssi_dbm, gap_s)
+        if t_s.size < params.min_reads:
+            empty = np.zeros(t_s.size, dtype=bool)
+            out.append(PeakFit(None, None, None, 0.0, (math.nan, math.nan), t_u, rssi_dbm, empty, empty,
+                               np.empty(0), turn, "too_few_reads",
+                               f"{t_s.size} reads (need {params.min_reads})"))
+            continue
+        blocks = split_blocks(t_u, gap_s)
+        notes: list[tuple[str, str]] = []
+        if params.rescue:
+            block, note = choose_lobe(t_u, rssi_dbm, blocks, params, rate_deg_s)
+            notes += [note] if note else []
+        else:
+            block = blocks[int(np.argmax([b.sum() for b in blocks]))]
+        _, window = intercept_window(t_u, np.where(block, rssi_dbm, -np.inf), half_width_s)
+        out.append(_Lobe(t_u, rssi_dbm, turn, block, 0.5 * (window[0] + window[1]), notes))
+    lobes = [k for k, o in enumerate(out) if isinstance(o, _Lobe)]
+    tries = fit_windows([(out[k].t_u, out[k].rssi_dbm, out[k].block, out[k].centre_s, half_width_s)
+                         for k in lobes], params)
+    for k, got in zip(lobes, tries, strict=True):
+        out[k] = _finish_peak(out[k], got, spin, half_width_s, rate_deg_s, params)
+    return out
+
+
+def _finish_peak(lobe: _Lobe, got: _Try, spin: Spin, half_width_s: float, rate_deg_s: float,
+                 params: PeakParams) -> PeakFit:
+    """A window's fit, rescued where it failed (`refit_window`, then `lobe_centre`), as a `PeakFit`."""
+    t_u, rssi_dbm, block, notes = lobe.t_u, lobe.rssi_dbm, lobe.block, lobe.notes
     if got.flag is not None and params.rescue and block.sum() >= params.min_reads:
         rescued = refit_window(t_u, rssi_dbm, block, got, half_width_s, rate_deg_s, params)
         if rescued is not None:
@@ -508,4 +599,4 @@ def fit_peak(t_s: np.ndarray, rssi_dbm: np.ndarray, spin: Spin,
     if t_peak is not None and t_peak > spin.t_end_s:
         t_peak -= spin.duration_s
     return PeakFit(t_peak, got.peak_rssi_dbm, got.coeffs, got.t_ref_s, got.window_s, t_u, rssi_dbm,
-                   block, got.kept, got.denoised_dbm, turn, got.flag, got.reason, tuple(notes))
+                   block, got.kept, got.denoised_dbm, lobe.turn, got.flag, got.reason, tuple(notes))

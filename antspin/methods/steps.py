@@ -31,7 +31,7 @@ from ..pathloss import (
     distance_from_pair,
     fit_log_distance,
 )
-from ..peaks import PeakParams, fit_peak
+from ..peaks import PeakParams, fit_peaks
 from ..rotation import Rotation, wrap_pi
 from ..scene import Antenna, Plane, Tag
 
@@ -51,10 +51,11 @@ class SpinPeak:
 
 
 def spin_peaks(view: SpinView, capture: Capture, params: PeakParams) -> dict[str, SpinPeak]:
-    """§5.2 (`antspin.peaks.fit_peak`, Eq. 5–7) on every tag read in one spin, by EPC."""
+    """§5.2 (`antspin.peaks.fit_peaks`, Eq. 5–7) on every tag read in one spin, by EPC."""
     reads, out = capture.reads, {}
-    for epc, idx in view.reads.items():
-        fit = fit_peak(reads.t_s[idx], reads.rssi_dbm[idx], view.spin, params)
+    tags = [(reads.t_s[idx], reads.rssi_dbm[idx]) for idx in view.reads.values()]
+    fits = fit_peaks(tags, view.spin, params)
+    for epc, fit in zip(view.reads, fits, strict=True):
         est = SpinEstimate(spin=view.spin.id, peak_t_s=fit.peak_t_s, peak_rssi_dbm=fit.peak_rssi_dbm,
                            fit=fit)
         if fit.flag:
