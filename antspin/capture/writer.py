@@ -65,6 +65,8 @@ class CaptureWriter:
     """
 
     def __init__(self, folder: str | Path, scene: Scene, fsync: bool = False):
+        import pyarrow.csv  # noqa: F401  (loaded now: not in a live spin's first batch, which must flush at once)
+
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.scene = scene
