@@ -32,21 +32,33 @@ def _read_row(r: Read) -> str:
 
 def _csv_rows(reads: Reads) -> bytes:
     """reads.csv's rows for a batch of columns: numbers to 6 decimals (empty where NaN),
-    antenna and EPC from their tables."""
+    antenna and EPC from their tables. The Arrow arrays are built from the numpy buffers:
+    pyarrow's own conversions import pandas, a second at a live spin's first batch."""
     import pyarrow as pa
     from pyarrow import csv as pacsv
 
     def number(x: np.ndarray) -> pa.Array:
-        return pa.array(np.round(np.asarray(x, dtype=float), 6), from_pandas=True)  # NaN -> empty
+        values = np.ascontiguousarray(np.round(np.asarray(x, dtype=float), 6))
+        nan = np.isnan(values)
+        valid = pa.py_buffer(np.packbits(~nan, bitorder="little")) if nan.any() else None  # NaN -> empty
+        return pa.Array.from_buffers(pa.float64(), values.size, [valid, pa.py_buffer(values)],
+                                     null_count=int(nan.sum()))
 
     def text(codes: np.ndarray, table: tuple[str, ...]) -> pa.Array:
-        return pa.DictionaryArray.from_arrays(pa.array(np.asarray(codes, dtype=np.int32)), pa.array(table))
+        data = [v.encode() for v in table]
+        offsets = np.zeros(len(data) + 1, dtype=np.int32)
+        offsets[1:] = np.cumsum([len(d) for d in data])
+        values = pa.Array.from_buffers(pa.string(), len(data), [None, pa.py_buffer(offsets),
+                                                                pa.py_buffer(b"".join(data))])
+        index = np.ascontiguousarray(codes, dtype=np.int32)
+        return pa.DictionaryArray.from_arrays(pa.Array.from_buffers(pa.int32(), index.size,
+                                                                    [None, pa.py_buffer(index)]), values)
 
     columns = [number(reads.t_s), text(reads.antenna, reads.antenna_ids), text(reads.epc, reads.epcs),
                number(reads.rssi_dbm), number(reads.phase_rad), number(reads.doppler_hz),
                number(reads.channel_mhz)]
     out = pa.BufferOutputStream()
-    pacsv.write_csv(pa.table(columns, names=list(READS_HEADER)), out,
+    pacsv.write_csv(pa.Table.from_arrays(columns, names=list(READS_HEADER)), out,
                     write_options=pacsv.WriteOptions(include_header=False, quoting_style="none"))
     return out.getvalue().to_pybytes()
 
