@@ -177,8 +177,10 @@ def test_sigkill_at_any_moment_leaves_a_capture_that_loads(tmp_path):
     def run(k: int, after: float, into: list) -> None:
         into.append(_kill_one(tmp_path, k, scene_file, k, after))
 
-    for first in range(0, len(plans), 4):  # four at a time: each its own reader and relay
-        threads = [threading.Thread(target=run, args=(k, a, results)) for k, a in plans[first:first + 4]]
+    # two at a time, each with its own reader and relay: the emulators share this process's
+    # GIL, and four of them on two cores sent their reads late enough to look like a loss
+    for first in range(0, len(plans), 2):
+        threads = [threading.Thread(target=run, args=(k, a, results)) for k, a in plans[first:first + 2]]
         for t in threads:
             t.start()
         for t in threads:
