@@ -27,11 +27,13 @@ else
 	$(BIN)/antspin view .demo/paper-2d --serve
 endif
 
-# Four workers on any machine: most of the device tests wait on real time, not on a core.
+# Four workers on any machine. The device tests (marked realtime) wait on real time, not on
+# a core: they run after the rest, so no CPU-heavy test starves their timing.
 # loadgroup: the tests marked xdist_group (the browser's) share one worker.
 test: $(STAMP)
 	$(BIN)/ruff check antspin app tests scripts
-	$(BIN)/pytest -n 4 --dist loadgroup
+	$(BIN)/pytest -n 4 --dist loadgroup -m "not realtime"
+	$(BIN)/pytest -n 4 -m realtime
 
 lint: $(STAMP)
 	$(BIN)/ruff check antspin app tests scripts

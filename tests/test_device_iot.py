@@ -24,6 +24,9 @@ from antspin.emulators.iot import IotEmulator
 from antspin.emulators.world import EmulatedWorld
 from antspin.sim import load_scene
 
+# devices on real time: run apart from the CPU-heavy tests (make test's second phase)
+pytestmark = pytest.mark.realtime
+
 SCENE = Path(__file__).resolve().parents[1] / "assets" / "scenes" / "paper-2d.json"
 DEADLINE_S = 15.0  # against hangs only
 

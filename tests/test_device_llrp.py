@@ -24,6 +24,9 @@ from antspin.emulators.llrp import LlrpEmulator
 from antspin.emulators.world import EmulatedWorld
 from antspin.sim import load_scene
 
+# devices on real time: run apart from the CPU-heavy tests (make test's second phase)
+pytestmark = pytest.mark.realtime
+
 DEADLINE_S = 10.0
 ETSI_MHZ = (865.7, 866.3, 866.9, 867.5)   # a plan no FCC-only table holds
 POWER_TABLE = (15.0, 20.0, 25.0, 31.5)    # no Impinj table either

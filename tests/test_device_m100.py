@@ -38,6 +38,9 @@ from antspin.emulators.m100 import M100Emulator
 from antspin.emulators.world import EmulatedWorld
 from antspin.sim.simulate import load_scene
 
+# devices on real time: run apart from the CPU-heavy tests (make test's second phase)
+pytestmark = pytest.mark.realtime
+
 SCENES = Path(__file__).resolve().parent.parent / "assets" / "scenes"
 H = bytes.fromhex
 

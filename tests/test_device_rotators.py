@@ -20,6 +20,9 @@ from antspin.emulators.pelco import PelcoEmulator
 from antspin.emulators.world import EmulatedWorld
 from antspin.sim import SimParams
 
+# devices on real time: run apart from the CPU-heavy tests (make test's second phase)
+pytestmark = pytest.mark.realtime
+
 PARAMS = SimParams(turntable_latency_s=0.03, turntable_latency_sigma_s=0.0,
                    turntable_speed_error_frac=0.02, turntable_speed_error_sigma_frac=0.0)
 FAST = {0x10: 20.0, 0x20: 45.0, 0x3F: 90.0}  # a head's speed table, deg/s

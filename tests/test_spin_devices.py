@@ -31,6 +31,9 @@ from antspin.methods import get_method
 from antspin.sim import load_scene, simulate
 from app.bench import SCENES
 
+# devices on real time: run apart from the CPU-heavy tests (make test's second phase)
+pytestmark = pytest.mark.realtime
+
 ROOT = Path(__file__).resolve().parents[1]
 SPEED = 72.0  # deg/s: a turn in 5 s
 SEED = 3

@@ -22,6 +22,9 @@ from antspin.scene import Tag
 from antspin.sim import load_scene, simulate
 from app.bench import SCENES
 
+# devices on real time: run apart from the CPU-heavy tests (make test's second phase)
+pytestmark = pytest.mark.realtime
+
 SPEED = 72.0  # deg/s: a whole turn in 5 s
 
 
