@@ -139,11 +139,12 @@ def demo_flow_shots(out_dir: Path, size=(1600, 900)) -> list[Path]:
     from app.viewer.studio import Studio
 
     outs: list[Path] = []
-    with tempfile.TemporaryDirectory() as work, Studio(port=sinks.free_port(), work=Path(work)) as studio, \
-            browser.page(*size) as pg:
+    with tempfile.TemporaryDirectory() as tmp, \
+            Studio(port=sinks.free_port(), work=Path(tmp) / "work") as studio, browser.page(*size) as pg:
         def shot(name: str) -> None:
             if "⚠" in studio.g_summary.content:
                 raise RuntimeError(f"{name}: the studio shows an error: {studio.g_summary.content}")
+            pg.mouse.move(size[0] // 2, size[1] - 20)  # off the controls: no tooltip over the panel
             time.sleep(2.0)
             outs.append(out_dir / f"studio-demo-{name}.png")
             pg.screenshot(path=str(outs[-1]))
@@ -165,6 +166,7 @@ def demo_flow_shots(out_dir: Path, size=(1600, 900)) -> list[Path]:
         while (not studio.spinning or studio.progress < 0.6) and time.monotonic() < deadline:
             time.sleep(0.05)
         outs.append(out_dir / "studio-demo-3-spin.png")  # while it turns
+        pg.mouse.move(size[0] // 2, size[1] - 20)
         pg.screenshot(path=str(outs[-1]))
         browser.wait_for_summary(studio, "located", timeout_s=180)  # the replay's end
         browser.choose(pg, "Method", "paper")
