@@ -141,9 +141,12 @@ def test_method_choice_and_export(studio, capture_dir, page):
 def test_gizmos_move_a_reference_and_rerun(studio, page):
     est0 = studio.load_scene(SCENES / "paper-2d.json", seed=2)
     page.set("Move antennas & references", True)
-    until(lambda: studio.gizmos, "the gizmos to appear")
-    names = sorted(studio.gizmos)
-    assert any(n.startswith("antenna/") for n in names) and any(n.startswith("ref/") for n in names)
+
+    def kinds() -> set[str]:
+        return {n.split("/")[0] for n in list(studio.gizmos)}
+
+    # the server adds them one by one (antennas first): wait for both kinds, not the first gizmo
+    until(lambda: {"antenna", "ref"} <= kinds(), "the antennas' and the references' gizmos to appear")
     ref = studio.scene.references[0]
     new = ref.position_m + [0.0, 0.0, -0.3]
     page.drag(f"/gizmos/ref/{ref.epc}", new)  # as a drag in the browser
@@ -161,6 +164,7 @@ def test_gizmos_move_a_reference_and_rerun(studio, page):
     assert est2.summary()["located"] > 0
 
 
+@pytest.mark.realtime  # the antenna turns on the wall clock while the test watches
 def test_live_spin_turns_the_antenna(studio):
     studio.load_scene(SCENES / "paper-2d.json", seed=1, locate=False)
     s = studio.scene.spins[0]
@@ -191,6 +195,7 @@ def test_stops_cleanly(capture_dir):
     assert not sinks.listening(port)
 
 
+@pytest.mark.realtime  # a 5 s spin on real time: how many tags it reads depends on the clock
 def test_a_device_spin_runs_through_the_session_and_is_recorded(studio, tmp_path):
     # the simulator as a device reader ("sim"), a timed table: the code path of antspin spin
     from antspin.capture import read_capture
