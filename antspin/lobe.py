@@ -164,8 +164,9 @@ class _Lobes:
         A = np.einsum("bpn,bn->bp", R, w) / sw
         for _ in range(2):
             a = self.by_carrier((R - A[:, :, None]) * w[:, None, :], idx) / (wc + lam[:, None, None])
-            A = np.einsum("bpn,bn->bp", R - a.ravel()[idx].reshape(R.shape), w) / sw
-        e = R - A[:, :, None] - a.ravel()[idx].reshape(R.shape)
+            offset = a.ravel()[idx].reshape(R.shape)  # each read's carrier offset
+            A = np.einsum("bpn,bn->bp", R - offset, w) / sw
+        e = R - A[:, :, None] - offset
         cost = np.einsum("bpn,bn->bp", e * e, w) + lam[:, None] * np.sum(a * a, axis=2)
         return cost, e, A, a
 
@@ -181,7 +182,6 @@ def _vertices(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     inner = (k > 0) & (k < x.shape[1] - 1) & (den > 0)
     step = x[:, 1] - x[:, 0]
     return np.where(inner, x[b, k] + 0.5 * step * (y0 - y2) / np.where(inner, den, 1.0), x[b, k])
-
 
 
 def fit_lobe(az_rad: np.ndarray, rssi_dbm: np.ndarray, channel_mhz: np.ndarray, guess_rad: float,

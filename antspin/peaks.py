@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 import pywt
 
+from .robust import median, median_rows
 from .rotation import wrap_pi
 from .scene import Spin
 
@@ -209,14 +210,6 @@ def lobe_strength_dbm(t_s: np.ndarray, rssi_dbm: np.ndarray) -> float:
     return float(np.max(running_median5(y)))
 
 
-def median(x: np.ndarray) -> float:
-    """np.median of a short 1-D array of finite values, without its general machinery
-    (the same number: the middle value, or the mean of the two middle ones)."""
-    s = np.sort(np.asarray(x, dtype=float))
-    n = s.size
-    return float(s[n // 2]) if n % 2 else float((s[n // 2 - 1] + s[n // 2]) / 2)
-
-
 def running_median5(y: np.ndarray) -> np.ndarray:
     """The median of each 5 consecutive values (sorting rows of 5 beats np.median's
     general machinery several times over)."""
@@ -303,9 +296,7 @@ def wavelet_denoise_rows(rssi_dbm: np.ndarray, wavelet: str = "sym4", level: int
     if level < 1:
         return y.copy()
     coeffs = pywt.wavedec(y, w, mode="symmetric", level=level, axis=-1)
-    finest = np.sort(np.abs(coeffs[-1]), axis=1)
-    m = finest.shape[1]
-    sigma = (finest[:, m // 2] if m % 2 else (finest[:, m // 2 - 1] + finest[:, m // 2]) / 2) / 0.6745
+    sigma = median_rows(np.abs(coeffs[-1])) / 0.6745
     if rule == "universal":
         lam = sigma * math.sqrt(2.0 * math.log(n))
     elif rule == "minimax":
@@ -413,11 +404,10 @@ def fit_windows(items: list[tuple[np.ndarray, np.ndarray, np.ndarray, float, flo
         distinct = 1 + np.count_nonzero(np.diff(tk, axis=1) != 0, axis=1)
         fit = distinct >= 3
         coeffs = np.full((len(group), 3), np.nan)
+        singular = np.zeros(len(group), dtype=bool)
         try:
             coeffs[fit] = fit_quadratic_rows(tk[fit] - t_ref[fit, None], yk[fit])
-            singular = np.zeros(len(group), dtype=bool)
         except np.linalg.LinAlgError:  # (rare: find which, one at a time)
-            singular = np.zeros(len(group), dtype=bool)
             for j in np.flatnonzero(fit):
                 try:
                     coeffs[j] = fit_quadratic(tk[j] - t_ref[j], yk[j])

@@ -40,19 +40,28 @@ def correlation_inflation(resid: np.ndarray) -> float:
     return (1 + rho) / (1 - rho)
 
 
-def _masked_median(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Row medians of ``x`` over ``mask`` (np.median of each row's masked values; every row
-    has one at least)."""
+def median_rows(x: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+    """The median of each row of ``x`` (over ``mask``, where each row has one value at
+    least): np.median's numbers, by one sort, without its general machinery."""
+    if mask is None:
+        s = np.sort(x, axis=-1)
+        n = x.shape[-1]
+        return 0.5 * (s[..., (n - 1) // 2] + s[..., n // 2])
     s = np.sort(np.where(mask, x, np.inf), axis=1)
     n = mask.sum(axis=1)
     b = np.arange(x.shape[0])
     return 0.5 * (s[b, (n - 1) // 2] + s[b, n // 2])
 
 
+def median(x: np.ndarray) -> float:
+    """`median_rows` of one short array of finite values."""
+    return float(median_rows(np.asarray(x, dtype=float)[None, :])[0])
+
+
 def masked_mad_sigma(x: np.ndarray, mask: np.ndarray, floor: float = 1e-9) -> np.ndarray:
     """`mad_sigma` of each row of ``x`` over its ``mask``."""
-    med = _masked_median(x, mask)
-    return np.maximum(1.4826 * _masked_median(np.abs(x - med[:, None]), mask), floor)
+    med = median_rows(x, mask)
+    return np.maximum(1.4826 * median_rows(np.abs(x - med[:, None]), mask), floor)
 
 
 def masked_correlation_inflation(resid: np.ndarray, mask: np.ndarray, demean: bool = False) -> np.ndarray:
@@ -85,4 +94,4 @@ def excess_sd(resid, formal, sources: int) -> tuple[float, float]:
 
 
 __all__ = ["HUBER_K", "correlation_inflation", "excess_sd", "huber_weights", "mad_sigma",
-           "masked_correlation_inflation", "masked_mad_sigma"]
+           "masked_correlation_inflation", "masked_mad_sigma", "median", "median_rows"]

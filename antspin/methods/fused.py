@@ -135,7 +135,6 @@ class Systematic:
     ranges: int = 0
 
 
-
 @dataclass
 class FusedState:
     """Per capture: each spin's lobes by EPC and calibration, the path loss, the systematic
