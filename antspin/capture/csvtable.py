@@ -190,22 +190,14 @@ def _valid(arr) -> np.ndarray | None:
     return bits[arr.offset:arr.offset + len(arr)].astype(bool)
 
 
-def _numbers(arr) -> np.ndarray:
-    """A float64 Arrow array as numpy, NaN where null. (From its buffers: pyarrow's own
-    to_numpy would import pandas, a third of a second.)"""
-    out = np.frombuffer(arr.buffers()[1], dtype=np.float64, count=arr.offset + len(arr))[arr.offset:].copy()
+def _values(arr, dtype, missing) -> np.ndarray:
+    """A fixed-width Arrow array (float64 numbers, int32 dictionary indices) as numpy,
+    ``missing`` where null. (From its buffers: pyarrow's own to_numpy would import pandas,
+    a third of a second.)"""
+    out = np.frombuffer(arr.buffers()[1], dtype=dtype, count=arr.offset + len(arr))[arr.offset:].copy()
     valid = _valid(arr)
     if valid is not None:
-        out[~valid] = np.nan
-    return out
-
-
-def _indices(arr) -> np.ndarray:
-    """An int32 Arrow array (dictionary indices) as numpy, -1 where null."""
-    out = np.frombuffer(arr.buffers()[1], dtype=np.int32, count=arr.offset + len(arr))[arr.offset:].copy()
-    valid = _valid(arr)
-    if valid is not None:
-        out[~valid] = -1
+        out[~valid] = missing
     return out
 
 
@@ -285,11 +277,12 @@ def _arrow_columns(source: bytes | Path, header: tuple[str, ...], numeric: tuple
             for c in header:
                 col = batch.column(c)
                 if c in numeric:
-                    values = _numbers(col)
+                    values = _values(col, np.float64, np.nan)
                     if col.null_count != np.count_nonzero(np.isnan(values)):
                         return None  # a field spelled 'nan': the careful path refuses it by name
                 else:
-                    values = _global_codes(_indices(col.indices), col.dictionary.to_pylist(), tables[c])
+                    values = _global_codes(_values(col.indices, np.int32, -1), col.dictionary.to_pylist(),
+                                           tables[c])
                 out[c][at:at + n] = values
             at += n
         del blocks

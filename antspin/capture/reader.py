@@ -7,13 +7,14 @@ inside a spin of its antenna, EPCs that capture.json does not list).
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
 from ..reads import Reads
 from ..scene import Scene
-from .csvtable import _arrow_columns, _check_text, _code_table, _codes, _csv_table, _finite, _require
+from .csvtable import _arrow_columns, _code_table, _codes, _csv_table, _finite, _require
 from .jsondoc import _cut, _json_document, _show
 from .schema import scene_from_json
 from .types import MOTION_HEADER, READS_HEADER, VERSION, Capture, CaptureError
@@ -31,8 +32,8 @@ def _fast_reads(file: Path, data: bytes | Path, antenna_ids: tuple[str, ...], mi
     t, rssi = cols["t"], cols["rssi_dbm"]
     if np.isnan(t).any() or np.isnan(rssi).any():
         return None
-    if not all(np.isfinite(cols[c][~np.isnan(cols[c])]).all() for c in _READS_NUMERIC):
-        return None
+    if any(np.isinf(cols[c]).any() for c in _READS_NUMERIC):
+        return None  # (the careful path names the field)
     try:
         antenna, antenna_table = _code_table(file, *cols["antenna"], "antenna", antenna_ids, "antenna id")
         epc, epcs = _code_table(file, *cols["epc"], "epc", None, "EPC", upper=True)
@@ -49,14 +50,11 @@ def _parse_reads(file: Path, data: bytes | Path, scene: Scene, warnings: list[st
     first (default `PYTHON_CSV_BYTES`; a property test sets 0 to compare the paths)."""
     antenna_ids = tuple(a.id for a in scene.antennas)
     fast = _fast_reads(file, data, antenna_ids, arrow_bytes)
-    if fast is None and isinstance(data, Path):
-        data = _read_bytes(data)
-    if fast is None:
-        _check_text(file, data)
     if fast is not None:
         t, rssi, antenna, antenna_table, epc, epcs, phase, doppler, channel = fast
     else:
-        df = _csv_table(file, data, READS_HEADER, _READS_NUMERIC, warnings)
+        df = _csv_table(file, _read_bytes(data) if isinstance(data, Path) else data, READS_HEADER,
+                        _READS_NUMERIC, warnings)
         extra = [c for c in df if c not in READS_HEADER]
         if extra:
             warnings.append(f"{file}: ignoring unknown columns {extra}")
@@ -104,13 +102,20 @@ def _parse_motion(file: Path, data: bytes, scene: Scene, warnings: list[str]
     return {a: (t[antenna == k], np.radians(az[antenna == k])) for k, a in enumerate(table)}
 
 
-def _read_bytes(file: Path) -> bytes:
+@contextmanager
+def _reading(file: Path):
+    """A file's I/O errors as a `CaptureError` naming it."""
     try:
-        return file.read_bytes()
+        yield
     except FileNotFoundError:
         raise CaptureError(file, "file not found") from None
     except OSError as e:  # a folder, no permission, ...
         raise CaptureError(file, f"cannot read ({e.strerror or e})") from None
+
+
+def _read_bytes(file: Path) -> bytes:
+    with _reading(file):
+        return file.read_bytes()
 
 
 def parse_scene(data: bytes | str, file: str | Path = "capture.json") -> Scene:
@@ -180,10 +185,5 @@ def read_capture(path: str | Path) -> Capture:
 
 def _check_readable(file: Path) -> None:
     """`_read_bytes`' errors for a file that will be streamed."""
-    try:
-        with open(file, "rb"):
-            pass
-    except FileNotFoundError:
-        raise CaptureError(file, "file not found") from None
-    except OSError as e:  # a folder, no permission, ...
-        raise CaptureError(file, f"cannot read ({e.strerror or e})") from None
+    with _reading(file), open(file, "rb"):
+        pass
