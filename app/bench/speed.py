@@ -29,23 +29,17 @@ from antspin.methods import METHODS, get_method
 from .captures import one_spin_scene, throughput_capture
 
 
-def read_floor(folder: Path) -> None:
+def read_floor(folder: Path):
     """The floor for loading, locating and logging a capture: pyarrow's multi-threaded CSV
-    reader on its reads.csv, every read parsed once, nothing checked."""
+    reader on its reads.csv, every read parsed once, nothing checked. Returns the table."""
     from pyarrow import csv as pacsv
 
-    pacsv.read_csv(folder / "reads.csv")
+    return pacsv.read_csv(folder / "reads.csv")
 
 
 def csv_floor(folder: Path, repeat: int = 3) -> float:
     """Seconds (best of ``repeat``) of `read_floor`."""
     return _best_of(lambda: read_floor(folder), repeat)
-
-
-def _arrow_table(folder: Path):
-    from pyarrow import csv as pacsv
-
-    return pacsv.read_csv(folder / "reads.csv")
 
 
 def _write_floor(table, file: Path) -> None:
@@ -77,14 +71,13 @@ def bench_processes(folder: Path, n_reads: int, repeat: int = 5) -> str:
     runs = [("`antspin --help`", ["--help"], None), ("`antspin methods`", ["methods"], None)]
     runs += [(f"`antspin locate --method {m}`", ["locate", str(folder), "--method", m, "--json", "-"],
               n_reads) for m in ("paper", "multichannel", "fused")]
-    rows = []
+    rows, few = [], max(1, repeat // 2)
     for label, args, n in runs:
         times, floors = [], []
-        for _ in range(repeat if n is None or "fused" not in label else max(1, repeat // 2)):
+        for _ in range(few if "fused" in label else repeat):
             floors.append(_process_s(floor_argv))
             times.append(_process_s(_antspin() + args))
         rows.append((label, statistics.median(times), n, statistics.median(floors)))
-    few = max(1, repeat // 2)
     lines = [f"### Whole processes, {n_reads:,} reads, medians of {repeat} runs (`fused`: of {few})",
              "", "| command | seconds | reads/s | floor s | x floor |", "|---|---:|---:|---:|---:|"]
     lines += [f"| {label} | {dt:.3f} | {(f'{n / dt:,.0f}' if n else '')} | {fl:.3f} | {dt / fl:.1f} |"
@@ -156,7 +149,7 @@ def bench_throughput(repeat: int = 3) -> str:
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "cap"
         dt = _best_of(lambda: write_capture(folder, cap), 1)
-        table = _arrow_table(folder)
+        table = read_floor(folder)
         floor = _best_of(lambda: _write_floor(table, Path(tmp) / "floor.csv"), 1)
         rows.append(("write capture", dt, n, floor))
         read_csv = partial(read_floor, folder)

@@ -23,7 +23,7 @@ from ..viewer import rerun_view as rv
 from ..viewer.live import LiveSpin, log_live
 from . import SCENES
 from .captures import throughput_capture
-from .speed import csv_floor
+from .speed import _best_of, csv_floor
 
 
 def bench_rerun(repeat: int = 1) -> str:
@@ -65,15 +65,14 @@ def _send_columns_floor(path: Path, t_s: np.ndarray, repeat: int) -> float:
 
     t = np.repeat(np.asarray(t_s, dtype=float), 2)
     y = np.tile(np.array([-50.0, 1.0]), t.size // 2)
-    best = math.inf
-    for _ in range(repeat):
-        t0 = time.perf_counter()
+
+    def log_once() -> None:
         rec = rv.new_recording()
         rec.save(str(path))
         rec.send_columns("floor", indexes=[Times(t)], columns=rr.Scalars.columns(scalars=y))
         rec.flush()
-        best = min(best, time.perf_counter() - t0)
-    return best
+
+    return _best_of(log_once, repeat)
 
 
 def bench_live(scene_path: str | None = None, seconds: float = 40.0, speed: float = 1.0,
