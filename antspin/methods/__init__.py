@@ -23,8 +23,8 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from .base import Method
 
-#: The built-in methods: registry name -> (module, class, its ``summary``; a test checks
-#: that the class says the same).
+#: The built-in methods: registry name -> (module, class, its ``summary``: the class reads
+#: it from here, `built_in_summary`, so that it is listed without importing the class).
 _BUILT_IN = {
     "paper": (".paper", "PaperMethod",
               "Shen et al. 2019 (ANTspin): RSSI peak + reference path loss; 3-D by Eq. 16-18"),
@@ -39,6 +39,11 @@ _BUILT_IN = {
     "fused": (".fused", "FusedMethod",
               "ours: whole-lobe bearing, reference-calibrated timing, path loss and phase, one robust solve"),
 }
+
+
+def built_in_summary(name: str) -> str:
+    """The one-line summary of the built-in method ``name`` (its class's ``summary``)."""
+    return _BUILT_IN[name][2]
 
 
 class MethodRegistry(MutableMapping):
@@ -151,4 +156,5 @@ def __getattr__(name: str) -> Any:
         return Method
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
-__all__ = ["DEFAULT_METHOD", "METHODS", "Method", "get_method", "register", "registered", "unregister"]
+__all__ = ["DEFAULT_METHOD", "METHODS", "Method", "built_in_summary", "get_method", "register", "registered",
+           "unregister"]

@@ -59,6 +59,7 @@ from ..robust import excess_sd
 from ..rotation import wrap_pi
 from ..scene import Antenna, Plane, Scene, Tag
 from ..timing import SpinTiming, fit_timing
+from . import built_in_summary
 from .base import Method, MethodOptions, SpinView
 from .steps import SpinPeak, reference_distance, spin_peaks
 
@@ -180,7 +181,7 @@ def volume_bounds(scene: Scene, margin_m: float = 0.15) -> tuple[np.ndarray, np.
 
 class FusedMethod(Method[FusedState]):
     name = "fused"
-    summary = "ours: whole-lobe bearing, reference-calibrated timing, path loss and phase, one robust solve"
+    summary = built_in_summary("fused")
     reference = ("this project; lobe fit after Balanis (Antenna Theory §2.5), phase ranging after Zhou & "
                  "Griffin, IEEE AWPL 2012")
     Options = FusedOptions

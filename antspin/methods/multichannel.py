@@ -55,6 +55,7 @@ from ..reads import Reads
 from ..robust import correlation_inflation, excess_sd
 from ..rotation import wrap_pi
 from ..scene import Antenna, Plane, Scene, Tag
+from . import built_in_summary
 from .base import Method, MethodOptions, SpinView
 from .steps import (
     ReferenceBook,
@@ -202,7 +203,7 @@ class MultichannelState:
 
 class MultichannelMethod(Method[MultichannelState]):
     name = "multichannel"
-    summary = "our first: ANTspin bearing (all references) + phase slope across the hopping channels"
+    summary = built_in_summary("multichannel")
     reference = "this project; multi-frequency phase ranging after Zhou & Griffin, IEEE AWPL 2012"
     Options = MultichannelOptions
     options: MultichannelOptions

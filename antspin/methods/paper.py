@@ -20,6 +20,7 @@ from .. import geometry as geo
 from ..capture import Capture
 from ..estimate import SpinEstimate, TagEstimate
 from ..scene import Plane, Scene, Tag
+from . import built_in_summary
 from .base import Method, MethodOptions, SpinView
 from .steps import (
     ReferenceBook,
@@ -95,7 +96,7 @@ class PaperState:
 
 class PaperMethod(Method[PaperState]):
     name = "paper"
-    summary = "Shen et al. 2019 (ANTspin): RSSI peak + reference path loss; 3-D by Eq. 16-18"
+    summary = built_in_summary("paper")
     reference = "Shen et al., Sensors 19(10):2194, 2019"
     Options = PaperOptions
     options: PaperOptions
@@ -221,7 +222,7 @@ class PaperMethod(Method[PaperState]):
 
 class PaperAoA3D(PaperMethod):
     name = "paper-3d-aoa"
-    summary = "ANTspin with §5.6 idea 1: bearings cross in x-y, distance gives z"
+    summary = built_in_summary("paper-3d-aoa")
 
     def __init__(self, **options):
         super().__init__(**{"variant_3d": "aoa", **options})
@@ -229,7 +230,7 @@ class PaperAoA3D(PaperMethod):
 
 class PaperSphere3D(PaperMethod):
     name = "paper-3d-sphere"
-    summary = "ANTspin with §5.6 idea 2: two distance spheres meet in a loop, then 2-D"
+    summary = built_in_summary("paper-3d-sphere")
 
     def __init__(self, **options):
         super().__init__(**{"variant_3d": "sphere", **options})

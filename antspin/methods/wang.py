@@ -25,6 +25,7 @@ from ..peaks import block_gap_s, main_block, unwrap_full_turn
 from ..phase_ranging import SPEED_OF_LIGHT_M_S
 from ..reads import Reads
 from ..scene import Tag
+from . import built_in_summary
 from .base import Method, MethodOptions, SpinView
 
 
@@ -94,7 +95,7 @@ class WangOptions(MethodOptions):
 
 class WangMethod(Method[Reads]):
     name = "wang"
-    summary = "Wang et al.: interrogation-zone + max-RSS bearing, dual-frequency phase range"
+    summary = built_in_summary("wang")
     reference = "Wang, Wang, Guan, An Indoor Localization System Based On Backscatter RFID Tag"
     Options = WangOptions
     options: WangOptions
