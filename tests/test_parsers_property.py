@@ -701,17 +701,9 @@ def test_csv_paths_agree(input_counts):
         _, inputs = family
         for data, _ in inputs:
             header = C.READS_HEADER if data.startswith(b"t,antenna,epc") else C.MOTION_HEADER
-            results = []
-            for python_bytes in (0, 1 << 30):
-                warnings: list[str] = []
-                try:
-                    table = C._csv_table(RD, data, header, numeric, warnings, python_bytes)
-                    results.append(({c: list(v) for c, v in table.items()}, warnings))
-                except CaptureError as e:
-                    results.append(str(e))
-                except Exception as e:
-                    raise AssertionError(f"{type(e).__name__}: {e}\ninput: {data!r}") from e
-            pandas, python = results
+            pandas, python = _both_paths(
+                data, lambda size, warnings, data=data, header=header: {
+                    c: list(v) for c, v in C._csv_table(RD, data, header, numeric, warnings, size).items()})
             assert _same_table(pandas, python), f"{pandas}\n!=\n{python}\ninput: {data!r}"
         return len(inputs)
 
@@ -727,22 +719,29 @@ def test_reads_csv_arrow_path_agrees(input_counts):
         k, inputs = family
         scene = SMALL_SCENES[k]
         for data, _ in inputs:
-            results = []
-            for arrow_bytes in (0, 1 << 30):
-                warnings: list[str] = []
-                try:
-                    reads = C._parse_reads(RD, data, scene, warnings, arrow_bytes)
-                    results.append((_reads_columns(reads), warnings))
-                except CaptureError as e:
-                    results.append(str(e))
-                except Exception as e:
-                    raise AssertionError(f"{type(e).__name__}: {e}\ninput: {data!r}") from e
-            arrow, careful = results
+            arrow, careful = _both_paths(data, lambda size, warnings, data=data: _reads_columns(
+                C._parse_reads(RD, data, scene, warnings, size)))
             assert _same_reads(arrow, careful), f"{arrow}\n!=\n{careful}\ninput: {data!r}"
         return len(inputs)
 
     n = _explore(reads_families(), feed, DIFFERENTIAL, first=500)
     input_counts["reads.csv, pyarrow and careful paths compared"] += n
+
+
+def _both_paths(data: bytes, parse) -> list:
+    """``parse(size, warnings)`` with the switch between two paths at 0 bytes, then at 1 GiB
+    (every input down the first path, then down the second): per path, its result and the
+    warnings, or the CaptureError's message. Anything else fails the test with the input."""
+    results = []
+    for size in (0, 1 << 30):
+        warnings: list[str] = []
+        try:
+            results.append((parse(size, warnings), warnings))
+        except CaptureError as e:
+            results.append(str(e))
+        except Exception as e:
+            raise AssertionError(f"{type(e).__name__}: {e}\ninput: {data!r}") from e
+    return results
 
 
 def _reads_columns(reads) -> dict:
