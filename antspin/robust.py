@@ -78,9 +78,10 @@ def masked_correlation_inflation(resid: np.ndarray, mask: np.ndarray, demean: bo
     return np.where(n < 3, 1.0, (1 + rho) / (1 - rho))
 
 
-def excess_sd(resid, formal, sources: int) -> tuple[float, float]:
+def excess_sd(resid, formal, sources: int, nondegenerate: bool = False) -> tuple[float, float]:
     """Error the fits cannot see, from residuals with known formal sds: the random-effects
-    estimate ``sqrt(max(0, mean(r^2 - s^2)))``, and the factor that widens it for a new
+    sd, ``sqrt(max(0, mean(r^2 - s^2)))`` (moments) or with ``nondegenerate`` the
+    penalised mode of `excess_sd_mode`, and the factor that widens it for a new
     unit when it rests on ``sources`` independent ones: Student-t with ``sources - 1``
     degrees of freedom, t_{k-1}(0.975) / 1.96 (1.6 for four, 6.5 for two). (0, 1) with
     fewer than two sources."""
@@ -90,8 +91,26 @@ def excess_sd(resid, formal, sources: int) -> tuple[float, float]:
 
     r, f = np.asarray(resid, dtype=float), np.asarray(formal, dtype=float)
     widen = float(stdtrit(sources - 1, 0.975)) / 1.959963984540054  # t_{k-1} over the normal quantile
+    if nondegenerate:
+        return excess_sd_mode(r, f), widen
     return math.sqrt(max(0.0, float(np.mean(r * r - f * f)))), widen
 
 
-__all__ = ["HUBER_K", "correlation_inflation", "excess_sd", "huber_weights", "mad_sigma",
+def excess_sd_mode(resid: np.ndarray, formal: np.ndarray) -> float:
+    """The random-effects sd ``tau`` of residuals ``r_i ~ N(0, s_i^2 + tau^2)``: the mode of
+    its likelihood times a Gamma(2, 0) prior on ``tau`` (Chung et al., "A nondegenerate
+    penalized likelihood estimator for variance parameters in multilevel models",
+    Psychometrika 78(4), 2013). With few sources the plain estimate is 0 as often as not,
+    and 0 says the fits see every error; the prior keeps ``tau`` off that boundary (for
+    residuals exactly as wide as their sds, ``tau^2 = s^2 / (sqrt(n) - 1)``) and costs
+    nothing where the data fix ``tau`` well."""
+    r, f = np.asarray(resid, dtype=float), np.asarray(formal, dtype=float)
+    scale = max(float(np.sqrt(np.mean(r * r))), float(np.median(f)), 1e-12)
+    tau = scale * np.logspace(-3, 1, 801)
+    v = f[None, :] ** 2 + tau[:, None] ** 2
+    loglik = -0.5 * np.sum(np.log(v) + r[None, :] ** 2 / v, axis=1) + np.log(tau)
+    return float(tau[int(np.argmax(loglik))])
+
+
+__all__ = ["HUBER_K", "correlation_inflation", "excess_sd", "excess_sd_mode", "huber_weights", "mad_sigma",
            "masked_correlation_inflation", "masked_mad_sigma", "median", "median_rows"]

@@ -25,6 +25,7 @@ from antspin.phase_ranging import (
     carrier_phases,
     phase_range,
 )
+from antspin.robust import excess_sd, excess_sd_mode
 from antspin.rotation import wrap_pi
 from antspin.sim import load_scene, simulate
 from antspin.sim.bound import rms_bound_m
@@ -262,6 +263,21 @@ def test_pattern_pathloss_does_not_take_a_bottom_layer_tag_for_a_far_one():
 def _truth_bearing(scene, antenna_id: str, epc: str) -> float:
     v = scene.tag(epc).position_m - scene.antenna(antenna_id).position_m
     return math.atan2(v[1], v[0])
+
+
+def test_systematic_error_from_few_references_is_never_zero_and_finds_a_real_excess():
+    """Chung et al.'s mode: residuals exactly as wide as their sds give tau^2 = s^2 /
+    (sqrt(n) - 1), where the moments say 0; a real excess is found on many sources."""
+    s = np.full(4, 0.5)
+    r = np.array([0.5, -0.5, 0.5, -0.5])
+    assert excess_sd(r, s, 4)[0] == 0.0
+    assert excess_sd_mode(r, s) == pytest.approx(0.5 / math.sqrt(math.sqrt(4) - 1), rel=0.01)
+    sd, widen = excess_sd(r, s, 4, nondegenerate=True)
+    assert sd > 0.4 and widen == pytest.approx(3.182 / 1.96, rel=1e-3)
+    rng = np.random.default_rng(7)
+    formal = rng.uniform(0.5, 1.5, 400)
+    resid = rng.normal(0.0, np.sqrt(formal ** 2 + 2.0 ** 2))
+    assert excess_sd_mode(resid, formal) == pytest.approx(2.0, rel=0.1)
 
 
 def test_fused_recovers_squint_and_speed_error_of_the_turntable():

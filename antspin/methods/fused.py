@@ -20,7 +20,8 @@ per capture (`FusedMethod.prepare`), for every spin:
    carriers multipath bent.
 5. **Honest uncertainty**: every reference is located as if it were a target against
    the others (leave one out); the scatter beyond what the fits explain is added to every
-   target's variance (`Systematic`: a random-effects estimate). The solve weighs by that
+   target's variance (`Systematic`: a random-effects estimate, kept off zero by Chung et
+   al.'s prior, since two to eight references cannot show that nothing is left). The solve weighs by that
    estimate; the covariance it reports widens it by Student's t for the few references
    it rests on, so two references do not buy the confidence of twenty.
 
@@ -124,8 +125,8 @@ class SpinCalibration:
 @dataclass(frozen=True)
 class Systematic:
     """Error the fits cannot see, measured on the references (leave one out): the variance
-    of their bearing and range residuals beyond their formal variances, ``sigma^2 = max(0,
-    mean(r^2 - s^2))`` (a random-effects estimate), and the factor that widens it for the
+    of their bearing and range residuals beyond their formal variances (a random-effects
+    estimate, `antspin.robust.excess_sd_mode`), and the factor that widens it for the
     covariance (`antspin.robust.excess_sd`)."""
 
     bearing_sd_rad: float = 0.0
@@ -369,8 +370,8 @@ class FusedMethod(Method[FusedState]):
                     r_res.append(got[0] - reference_distance(view.antenna, r))
                     r_sd.append(got[1])
                     ranged.add((sid, r.epc))
-        b, bw = excess_sd(b_res, b_sd, len(b_res))
-        r, rw = excess_sd(r_res, r_sd, len(ranged))
+        b, bw = excess_sd(b_res, b_sd, len(b_res), nondegenerate=True)
+        r, rw = excess_sd(r_res, r_sd, len(ranged), nondegenerate=True)
         # a reference left out is ranged against k - 1 others, a target against all k: its
         # share of the references' own errors is smaller by (1 + 1/k) / (1 + 1/(k - 1))
         k = max((len(calibration[sid].references) for sid in views), default=0)
