@@ -436,3 +436,29 @@ def test_uncertainty_ellipsoids(tmp_path):
     # the baselines carry no covariance, so no ellipsoids
     rv.save_rrd(tmp_path / "p.rrd", cap, get_method("paper").locate(cap))
     assert "/world/tags/uncertainty" not in _chunks(tmp_path / "p.rrd")
+
+
+def test_bulk_columns_equal_what_rerun_builds_row_by_row():
+    """The columns built from buffers (strips of rays and error lines; the tag labels'
+    quaternions) hold what Rerun's own conversion and the matrix formula give."""
+    from scipy.spatial.transform import Rotation
+
+    from app.viewer.meshes import quats_xyzw, tag_rotations
+    from app.viewer.rerun_columns import strips_column
+
+    rng = np.random.default_rng(3)
+    strips = rng.normal(size=(40, 2, 3)).astype(np.float32)
+    counts = np.array([0, 3, 17, 20, 0])
+    ours = strips_column(strips, counts)
+    theirs = next(iter(rr.LineStrips3D.columns(strips=strips).partition(counts)))
+    assert ours.component_descriptor() == theirs.component_descriptor()
+    assert ours.as_arrow_array().equals(theirs.as_arrow_array())
+
+    rot = Rotation.random(500, random_state=4)
+    q = quats_xyzw(rot.as_matrix())
+    assert np.allclose(np.abs(np.sum(q * rot.as_quat(), axis=1)), 1.0)  # the same rotation, up to sign
+    normals = np.r_[rng.normal(size=(50, 3)), [[0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]]
+    r = tag_rotations(normals)
+    assert np.allclose(r[:, :, 0], normals / np.linalg.norm(normals, axis=1)[:, None])  # +x to the normal
+    assert np.allclose(r[:, 2, 1], 0.0)  # long side horizontal
+    assert np.allclose(np.linalg.det(r), 1.0)

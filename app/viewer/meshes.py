@@ -255,36 +255,41 @@ def stand_mesh(height_m: float) -> Mesh:
     ])
 
 
-def tag_rotation(normal: np.ndarray) -> np.ndarray:
-    """3x3 rotation taking the tag's face normal (+x) to ``normal``, long side horizontal."""
-    n = np.asarray(normal, dtype=float)
-    n = n / max(np.linalg.norm(n), 1e-12)
-    side = np.cross([0.0, 0.0, 1.0], n)
-    if np.linalg.norm(side) < 1e-6:
-        side = np.array([0.0, 1.0, 0.0])
-    side /= np.linalg.norm(side)
+def tag_rotations(normals: np.ndarray) -> np.ndarray:
+    """3x3 rotations taking the tag's face normal (+x) to each of (n, 3) ``normals``, long side
+    horizontal: (n, 3, 3)."""
+    n = np.asarray(normals, dtype=float).reshape(-1, 3)
+    n = n / np.maximum(np.linalg.norm(n, axis=1), 1e-12)[:, None]
+    side = np.stack([-n[:, 1], n[:, 0], np.zeros(len(n))], axis=1)  # z x n
+    flat = np.linalg.norm(side, axis=1) < 1e-6
+    side[flat] = (0.0, 1.0, 0.0)
+    side /= np.linalg.norm(side, axis=1)[:, None]
     up = np.cross(n, side)
-    return np.stack([n, side, up], axis=1)
+    return np.stack([n, side, up], axis=2)
 
 
 def quat_xyzw(rot: np.ndarray) -> np.ndarray:
     """Quaternion (x, y, z, w) of a 3x3 rotation matrix."""
-    m = np.asarray(rot, dtype=float)
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    if tr > 0:
-        s = math.sqrt(tr + 1.0) * 2
-        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
-        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
-        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
-    else:
-        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
-        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
-    q = np.array(q)
-    return q / np.linalg.norm(q)
+    return quats_xyzw(np.asarray(rot, dtype=float)[None])[0]
+
+
+def quats_xyzw(rots: np.ndarray) -> np.ndarray:
+    """Quaternions (x, y, z, w) of (n, 3, 3) rotation matrices, each from the largest of the
+    trace and the diagonal (Shepperd, J. Guidance and Control 1(3), 1978: the stable branch)."""
+    m = np.asarray(rots, dtype=float).reshape(-1, 3, 3)
+    d0, d1, d2 = m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]
+    tr = d0 + d1 + d2
+    xy, yx, xz, zx, yz, zy = m[:, 0, 1], m[:, 1, 0], m[:, 0, 2], m[:, 2, 0], m[:, 1, 2], m[:, 2, 1]
+    case = np.where(tr > 0, 0, np.where((d0 > d1) & (d0 > d2), 1, np.where(d1 > d2, 2, 3)))
+    s = 2 * np.sqrt(np.maximum(np.choose(case, [tr + 1, 1 + d0 - d1 - d2, 1 + d1 - d0 - d2,
+                                                1 + d2 - d0 - d1]), 1e-300))
+    q = np.stack([
+        np.choose(case, [(zy - yz) / s, 0.25 * s, (xy + yx) / s, (xz + zx) / s]),
+        np.choose(case, [(xz - zx) / s, (xy + yx) / s, 0.25 * s, (yz + zy) / s]),
+        np.choose(case, [(yx - xy) / s, (xz + zx) / s, (yz + zy) / s, 0.25 * s]),
+        np.choose(case, [0.25 * s, (zy - yz) / s, (xz - zx) / s, (yx - xy) / s]),
+    ], axis=1)
+    return q / np.linalg.norm(q, axis=1)[:, None]
 
 
 def icosphere(radius: float = 1.0, subdivisions: int = 2) -> Mesh:

@@ -371,21 +371,24 @@ def worst_tag(estimates: Estimates) -> TagEstimate | None:
     return (flagged or estimates.tags)[0]
 
 
-def tag_normal(scene: Scene, epc: str, position: np.ndarray) -> np.ndarray:
-    """Which way a tag's face points: its plane's normal, else towards the nearest antenna."""
-    tag = scene.tag(epc)
-    if tag.plane is not None:
-        try:
-            return np.asarray(scene.plane(tag.plane).normal, dtype=float)
-        except StopIteration:
-            pass
-    if not scene.antennas:
-        return np.array([1.0, 0.0, 0.0])
-    ant = min(scene.antennas, key=lambda a: np.linalg.norm(a.position_m - position))
-    d = ant.position_m - position
-    d[2] = 0
-    n = np.linalg.norm(d)
-    return d / n if n > 1e-9 else np.array([1.0, 0.0, 0.0])
+def tag_normals(scene: Scene, tags: list, positions: np.ndarray) -> np.ndarray:
+    """Which way each of ``tags`` at (n, 3) ``positions`` faces: its plane's normal, else
+    towards the nearest antenna (horizontally). (n, 3)."""
+    planes = {p.id: np.asarray(p.normal, dtype=float) for p in scene.planes}
+    pos = np.asarray(positions, dtype=float).reshape(-1, 3)
+    out = np.tile([1.0, 0.0, 0.0], (len(tags), 1))
+    free = np.array([t.plane not in planes for t in tags], dtype=bool)
+    for k, t in enumerate(tags):
+        if not free[k]:
+            out[k] = planes[t.plane]
+    if free.any() and scene.antennas:
+        ants = np.array([a.position_m for a in scene.antennas], dtype=float)
+        d = ants[None, :, :] - pos[free][:, None, :]
+        d = d[np.arange(d.shape[0]), np.argmin(np.linalg.norm(d, axis=2), axis=1)]
+        d[:, 2] = 0
+        n = np.linalg.norm(d, axis=1)
+        out[free] = np.where((n > 1e-9)[:, None], d / np.maximum(n, 1e-12)[:, None], out[free])
+    return out
 
 
 def scene_bounds(scene: Scene) -> tuple[np.ndarray, np.ndarray]:

@@ -76,6 +76,23 @@ def rgba32(rgb, alpha: int = 255) -> int:
     return (r << 24) | (g << 16) | (b << 8) | alpha
 
 
+def strips_column(strips: np.ndarray, counts: np.ndarray) -> _Col:
+    """`LineStrips3D` strips of equal length, ``strips`` (n, k, 3), as one column whose row
+    i holds the next ``counts[i]`` of them: `rr.LineStrips3D.columns(strips=...).partition`'s
+    array, built from the buffers instead of strip by strip in Python."""
+    import pyarrow as pa
+    import rerun as rr
+
+    s = np.ascontiguousarray(strips, dtype=np.float32)
+    n, k = s.shape[0], s.shape[1]
+    point = pa.list_(pa.field("item", pa.float32(), nullable=False), 3)
+    strip = pa.list_(pa.field("item", point, nullable=False))
+    points = pa.FixedSizeListArray.from_arrays(pa.array(s.reshape(-1)), 3).cast(point)
+    inner = pa.ListArray.from_arrays(pa.array(np.arange(0, n * k + 1, k, dtype=np.int32)), points).cast(strip)
+    rows = np.concatenate([[0], np.cumsum(np.asarray(counts, dtype=np.int64))]).astype(np.int32)
+    return _Col(rr.LineStrips3D.descriptor_strips(), pa.ListArray.from_arrays(pa.array(rows), inner))
+
+
 class SeriesStyle:
     """An archetype's components, sent on the first row of a series only."""
 

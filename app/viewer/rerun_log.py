@@ -19,8 +19,8 @@ from antspin.plausibility import PlausibleVolume
 from antspin.scene import Scene
 
 from . import model
-from .meshes import Mesh, part, quat_xyzw, shelf_mesh, stand_mesh, tag_rotation, trs
-from .rerun_columns import Times, rgba32
+from .meshes import Mesh, part, quat_xyzw, quats_xyzw, shelf_mesh, stand_mesh, tag_rotations, trs
+from .rerun_columns import Times, rgba32, strips_column
 from .rerun_traces import log_traces
 
 READ_BIN_S = 0.2
@@ -107,10 +107,9 @@ def _tag_labels(rec, path: str, scene, tags, color) -> None:
 
     m = part("tag") if color is None else part("tag").recoloured(color)
     pos = np.array([t.position_m for t in tags], dtype=float)
-    quats = np.array([quat_xyzw(tag_rotation(model.tag_normal(scene, t.epc, p)))
-                      for t, p in zip(tags, pos, strict=True)])
+    normals = model.tag_normals(scene, tags, pos)
+    quats = quats_xyzw(tag_rotations(normals))
     # Push the label 5 mm off its plane towards the antenna so it does not sink into a board.
-    normals = np.array([model.tag_normal(scene, t.epc, p) for t, p in zip(tags, pos, strict=True)])
     rec.log(path, _mesh3d(m), static=True)
     rec.log(path, rr.InstancePoses3D(translations=pos + 0.005 * normals, quaternions=quats), static=True)
 
@@ -154,8 +153,8 @@ def log_estimates(rec, capture: Capture, estimates: Estimates, bin_s: float = 0.
             strips = np.stack([truth, pos[wt]], axis=1)
             n_err = np.searchsorted(wt, counts, side="left")
             eidx = np.concatenate([np.arange(c) for c in n_err])
-            rec.send_columns("world/tags/errors", indexes=[Times(steps)], columns=[
-                *rr.LineStrips3D.columns(strips=strips[eidx]).partition(n_err)])
+            rec.send_columns("world/tags/errors", indexes=[Times(steps)],
+                             columns=[strips_column(strips[eidx], n_err)])
             rec.log("world/tags/errors", rr.LineStrips3D.from_fields(colors=[(*model.ERROR_LINE, 255)],
                                                                       radii=0.004), static=True)
         in_order = [tags[k] for k in order]
@@ -175,8 +174,8 @@ def log_estimates(rec, capture: Capture, estimates: Estimates, bin_s: float = 0.
         counts = np.searchsorted(np.ceil(rv[order] / bin_s) * bin_s, steps, side="right")
         strips = np.array([rays.strips[sel[k]] for k in order], dtype=np.float32)
         idx = np.concatenate([np.arange(c) for c in counts])
-        rec.send_columns(f"world/rays/{sid}", indexes=[Times(steps)], columns=[
-            *rr.LineStrips3D.columns(strips=strips[idx]).partition(counts)])
+        rec.send_columns(f"world/rays/{sid}", indexes=[Times(steps)],
+                         columns=[strips_column(strips[idx], counts)])
         rec.log(f"world/rays/{sid}", rr.LineStrips3D.from_fields(colors=[(*model.RAY, 150)], radii=0.0025),
                 static=True)
 
@@ -234,8 +233,8 @@ def log_implausible(rec, scene: Scene, tags_in_order, steps: np.ndarray, counts:
         drops[:, 0, 2] = floor_z
         nb = np.searchsorted(np.array(below), n, side="left")
         bidx = np.concatenate([np.arange(c) for c in nb]).astype(np.int64)
-        rec.send_columns("world/tags/implausible/below_floor", indexes=[Times(steps)], columns=[
-            *rr.LineStrips3D.columns(strips=drops[bidx]).partition(nb)])
+        rec.send_columns("world/tags/implausible/below_floor", indexes=[Times(steps)],
+                         columns=[strips_column(drops[bidx], nb)])
         rec.log("world/tags/implausible/below_floor", rr.LineStrips3D.from_fields(
             colors=[(*model.IMPLAUSIBLE, 255)], radii=0.003), static=True)
     for shelf in scene.shelves:

@@ -10,7 +10,7 @@ import numpy as np
 from antspin.estimate import TagEstimate
 
 from .. import model
-from ..meshes import Mesh, icosphere, part, quat_xyzw, shelf_mesh, stand_mesh, tag_rotation, trs
+from ..meshes import Mesh, icosphere, part, quat_xyzw, quats_xyzw, shelf_mesh, stand_mesh, tag_rotations, trs
 
 
 def _wxyz_yaw(az: float) -> tuple[float, float, float, float]:
@@ -101,8 +101,8 @@ class SceneView:
         targets = [t for t in scene.targets if t.position_m is not None]
         if targets:
             pos = np.array([t.position_m for t in targets])
-            normals = np.array([model.tag_normal(scene, t.epc, p) for t, p in zip(targets, pos, strict=True)])
-            wxyz = np.array([_wxyz(tag_rotation(n)) for n in normals])
+            normals = model.tag_normals(scene, targets, pos)
+            wxyz = quats_xyzw(tag_rotations(normals))[:, [3, 0, 1, 2]]
             tag = part("tag")
             self._batched("/tags/truth", Mesh(tag.vertices, tag.faces, tag.normals, tag.colors),
                           pos + 0.005 * normals, [t.epc for t in targets],
