@@ -26,18 +26,22 @@ from .captures import throughput_capture
 from .speed import _best_of, csv_floor
 
 
-def bench_rerun(repeat: int = 1) -> str:
+def bench_rerun(repeat: int = 3) -> str:
     """Markdown: time to log the 1,000-tag x 500-read throughput capture (`throughput_capture`),
-    and each part's ratio to ``pyarrow.csv.read_csv`` of the same reads.csv, timed in the same run."""
+    and each part's ratio to ``pyarrow.csv.read_csv`` of the same reads.csv, timed in the same run:
+    best of ``repeat`` in one process (the floors are best of 3 too), and the first of them, which
+    also pays for importing Rerun and building the meshes."""
     cap = throughput_capture()
     est = get_method("paper").locate(cap)
     best: dict[str, float] | None = None
+    first: float | None = None
     with tempfile.TemporaryDirectory() as tmp:
         floor = csv_floor(write_capture(Path(tmp) / "cap", cap))
         for _ in range(max(1, repeat)):
             t0 = time.perf_counter()
             timings = rv.save_rrd(Path(tmp) / "bench.rrd", cap, est)
             timings["total+flush"] = time.perf_counter() - t0
+            first = timings["total+flush"] if first is None else first
             if best is None or timings["total+flush"] < best["total+flush"]:
                 best = timings
             size = (Path(tmp) / "bench.rrd").stat().st_size
@@ -47,6 +51,8 @@ def bench_rerun(repeat: int = 1) -> str:
             f"Best of {max(1, repeat)}; .rrd size {size / 1e6:.1f} MB.", "",
             "| part | seconds | x floor | x send_columns floor |", "|---|---:|---:|---:|"]
     rows += [f"| {k} | {v:.3f} | {v / floor:.1f} | {v / columns_floor:.1f} |" for k, v in best.items()]
+    rows.append(f"| first call (imports, meshes) | {first:.3f} | {first / floor:.1f} | "
+                f"{first / columns_floor:.1f} |")
     rows.append(f"\nReads logged per second: {n / best['total+flush']:,.0f}.")
     rows.append(f"\nFloor: `pyarrow.csv.read_csv` of the same capture's reads.csv (every read parsed once), "
                 f"{floor:.3f} s, best of 3 in the same run.")
