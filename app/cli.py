@@ -4,9 +4,10 @@
     antspin simulate SCENE --seed N --out CAPTURE [--set NAME=VALUE ...]
     antspin view CAPTURE|SCENE [--save F.rrd | --serve | --connect]    (app/viewer)
     antspin studio [--port N]                                         (app/viewer)
-    antspin bench [throughput|viewer|accuracy|stress|all]             (app/bench)
+    antspin bench [throughput|viewer|accuracy|stress|plan|all]        (app/bench)
     antspin spin --reader ADDR --rotator ADDR --scene SCENE --out CAPTURE   (app/spin.py)
     antspin emulate llrp|iot|m100 [grbl|pelco|relay] --scene SCENE           (app/spin.py)
+    antspin plan SCENE [--worlds N] [--out DIR]                        (app/plan.py)
     antspin methods
 
 Exit status: 0 when the capture was read (even if some tags could not be located),
@@ -252,6 +253,10 @@ def build_parser() -> argparse.ArgumentParser:
     imp.add_argument("--hop-table", metavar="FIRST:STEP:COUNT",
                      help="sllurp: the reader's hop table in MHz, for channel_index (e.g. 902.75:0.5:50)")
     imp.set_defaults(func=cmd_import)
+
+    from .plan import register as register_plan
+
+    register_plan(sub)
 
     met = sub.add_parser("methods", help="list the localization methods")
     met.set_defaults(func=cmd_methods)

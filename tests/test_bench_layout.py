@@ -73,7 +73,7 @@ def test_bench_help_lists_its_subcommands(capsys):
         build_parser().parse_args(["bench", "--help"])
     assert e.value.code == 0
     text = capsys.readouterr().out
-    for what in ("throughput", "viewer", "accuracy", "stress", "all"):
+    for what in ("throughput", "viewer", "accuracy", "stress", "plan", "all"):
         assert what in text
 
 
@@ -81,11 +81,11 @@ def test_antspin_bench_help_runs_as_a_command():
     out = subprocess.run([sys.executable, "-m", "app.cli", "bench", "--help"], cwd=ROOT,
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
-    assert "{throughput,viewer,accuracy,stress,all}" in out.stdout
+    assert "{throughput,viewer,accuracy,stress,plan,all}" in out.stdout
     out = subprocess.run([sys.executable, "-m", "app.bench", "--help"], cwd=ROOT,
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
-    assert "{throughput,viewer,accuracy,stress,all}" in out.stdout
+    assert "{throughput,viewer,accuracy,stress,plan,all}" in out.stdout
 
 
 def test_importing_the_viewers_does_not_load_the_benches():

@@ -1,4 +1,4 @@
-"""Benchmarks: ``make bench`` (``antspin bench [throughput|viewer|accuracy|stress|all]``).
+"""Benchmarks: ``make bench`` (``antspin bench [throughput|viewer|accuracy|stress|plan|all]``).
 
 - ``throughput`` (`speed`): write, load and locate a 1,000-tag x 500-read capture (reads/s
   per method) and simulate 1,000 tags in one spin, ``reports/bench-throughput.md``;
@@ -7,7 +7,9 @@
 - ``accuracy`` (`accuracy`): every method on every scene over many seeds, the §6.4 sweeps,
   the ablation and the randomised worlds, ``reports/accuracy.md`` + plots and
   ``reports/stress.md``;
-- ``stress`` (`stress`): the randomised worlds alone, ``reports/stress.md``.
+- ``stress`` (`stress`): the randomised worlds alone, ``reports/stress.md``;
+- ``plan`` (`planning`): the deployment planner's forecast against the error measured in
+  other worlds, ``reports/plan.md``.
 
 `captures` builds the synthetic captures that are timed. Every time is also given as a
 ratio ("x floor") against a floor measured in the same run on the same data (e.g.
@@ -28,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[2]
 SCENES = ROOT / "assets" / "scenes"
 REPORTS = ROOT / "reports"
 
-WHAT = ("throughput", "viewer", "accuracy", "stress", "all")
+WHAT = ("throughput", "viewer", "accuracy", "stress", "plan", "all")
 
 
 def run(what: str = "all", repeat: int = 3, seeds: int = 10, sweep_seeds: int = 5,
@@ -58,6 +60,13 @@ def run(what: str = "all", repeat: int = 3, seeds: int = 10, sweep_seeds: int = 
 
         print(bench_stress(seeds, out))
         print(f"written to {out / 'stress.md'}")
+    if what in ("plan", "all"):
+        from .planning import bench_plan
+
+        text = bench_plan(seeds)
+        print(text)
+        (out / "plan.md").write_text(text + "\n", encoding="utf-8")
+        print(f"\nwritten to {out / 'plan.md'}\n")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

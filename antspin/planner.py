@@ -1,0 +1,356 @@
+"""Deployment planner: the accuracy a layout will give, and what to move, before anyone drills.
+
+For a scene (antennas, spins, reference tags, where the targets will be), `plan` answers
+"what error will I get here, which tags are at risk and why, and which reference layout
+does better?" from the same physics the benches judge the estimators on:
+
+1. `coverage`: per target and spin, from one spin simulated in the scene's own world: the
+   reads it gets, the degrees of the spin it is read over, and its forward-link margin at
+   boresight (power at the chip minus its sensitivity: `antspin.sim.channel`'s link budget,
+   multipath included).
+2. `evaluate`: per target, the error of a method (``fused`` by default) over ``worlds``
+   worlds drawn from the randomised family (`antspin.sim.family`), so the forecast is not the
+   flattering nominal world; beside it, the Cramér-Rao bound of the nominal world
+   (`antspin.sim.bound`), the floor no estimator beats.
+3. `risks`: plain-language reasons a target or a reference layout is at risk.
+4. `reference_layouts`: other placements of the reference tags among candidate positions
+   (the corners of the shelf face each plane lies on: a diagonal pair, adjacent pairs, all
+   four), each evaluated as in 2 on the same worlds; `plan` ranks them.
+
+Shen et al. found that a diagonal reference pair beats an adjacent one and that the error
+has a U-shape in the antenna's distance (§6.4); the planner measures both in the scene at
+hand instead of assuming them. The predictions are Monte Carlo means over a few worlds: their
+own spread is reported (``spread_m``) so a difference smaller than it is not taken for a gain.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .scene import Scene, Tag
+
+#: A target whose forward margin is below this is "weak": slow fading from people moving
+#: by is 2-4 dB (docs/simulator.md, "Randomised physics").
+WEAK_MARGIN_DB = 3.0
+#: Incidence beyond this from the plane's normal is grazing: the tag sees the antenna edge-on.
+GRAZING_DEG = 60.0
+#: Nearer neighbours than this detune each other (coupling; our §6.4 spacing sweep: 5 cm
+#: pitch gives 2.7x the error of 10 cm, reports/accuracy.md).
+CROWDED_M = 0.05
+#: How far inside a shelf face's edges a candidate reference goes (it is stuck on the face).
+REFERENCE_INSET_M = 0.05
+#: References closer in height than this cannot tell a height from a range.
+SAME_HEIGHT_M = 0.10
+
+
+@dataclass
+class Coverage:
+    """One target in one spin of the nominal world."""
+
+    reads: int
+    read_span_deg: float
+    margin_db: float
+
+
+@dataclass
+class TargetPlan:
+    """One target's forecast: the mean and p90 of its error over the worlds where it was
+    located, how often it was, the nominal Cramér-Rao bound, its coverage per spin, and the
+    risks found."""
+
+    epc: str
+    position_m: np.ndarray
+    plane: str | None
+    mean_m: float
+    p90_m: float
+    located: float
+    bound_m: float | None
+    coverage: dict[str, Coverage] = field(default_factory=dict)
+    risks: list[str] = field(default_factory=list)
+
+
+@dataclass
+class LayoutPlan:
+    """A layout (the scene's own, or another reference placement) and its forecast."""
+
+    name: str
+    description: str
+    references: list[Tag]
+    targets: list[TargetPlan]
+    mean_m: float
+    p90_m: float
+    spread_m: float  # standard error of the mean over the worlds: the forecast's own noise
+    risks: list[str] = field(default_factory=list)
+
+
+@dataclass
+class Plan:
+    scene: Scene
+    method: str
+    worlds: int
+    current: LayoutPlan
+    alternatives: list[LayoutPlan]
+    seconds: float
+
+    @property
+    def best(self) -> LayoutPlan:
+        return min([self.current, *self.alternatives], key=lambda lay: lay.mean_m)
+
+
+# ---------------------------------------------------------------------------- coverage
+
+
+def coverage(scene: Scene, params, capture, seed: int = 0) -> dict[str, dict[str, Coverage]]:
+    """Per target EPC and spin id: reads, degrees read, forward margin (module docstring, 1)."""
+    from .sim.channel import forward_power_dbm, one_way_channel
+    from .sim.simulate import _Engine
+
+    engine = _Engine(scene, params, seed)  # the capture's own tags (gains, sensitivities)
+    groups = capture.reads.group_by_tag_antenna()
+    codes = {scene.tags[c].epc: k for k, c in enumerate(engine.tags.code)}
+    out: dict[str, dict[str, Coverage]] = {}
+    for x in engine.spins:
+        spin, ant = x.spin, x.antenna
+        rot = capture.rotation(spin)
+        for tag in scene.targets:
+            k = codes.get(tag.epc)
+            if k is None:
+                continue
+            q = engine.tags.pos_m[k]
+            az = math.atan2(q[1] - ant.position_m[1], q[0] - ant.position_m[0])
+            centre = ant.phase_centre_m(az)
+            h = one_way_channel(centre[None], np.array([az]), ant.tilt_rad, x.pattern, q[None],
+                                engine.tags.axis[k][None], engine.tags.gain_dbi[k], params.tag_pattern,
+                                engine.hop.channels_hz, engine.reflectors)
+            # the median carrier: one faded carrier does not leave a tag unpowered
+            margin = float(np.median(forward_power_dbm(h, params))) - float(engine.tags.sens_dbm[k])
+            idx = groups.get((tag.epc, spin.antenna))
+            n, span = 0, 0.0
+            if idx is not None:
+                t = capture.reads.t_s[idx]
+                t = t[(t >= spin.t_start_s) & (t <= spin.t_end_s)]
+                n = int(t.size)
+                if n:
+                    deg = np.degrees(np.asarray(rot.progress_rad(t), dtype=float))
+                    span = float(np.unique(np.floor(deg)).size)  # one-degree bins read
+            out.setdefault(tag.epc, {})[spin.id] = Coverage(n, span, margin)
+    return out
+
+
+# ---------------------------------------------------------------------------- forecast
+
+
+def evaluate(scene: Scene, params, worlds: int = 2, seed: int = 0, method: str = "fused",
+             name: str = "current", description: str = "the scene as given",
+             like: LayoutPlan | None = None) -> LayoutPlan:
+    """The forecast of one layout (module docstring, 1-3): the nominal world for coverage and
+    the bound, ``worlds`` randomised worlds (seeds ``seed``...) for the error. ``like``: a
+    layout of the same targets and antennas whose coverage and bounds are taken as they are
+    (the references move neither)."""
+    from .methods import get_method
+    from .sim import simulate
+    from .sim.bound import rms_bound_m
+    from .sim.family import draw_world
+
+    if like is None:
+        nominal_capture = simulate(scene, params, seed=seed)
+        cov = coverage(scene, params, nominal_capture, seed)
+        bounds = {t.epc: rms_bound_m(nominal_capture, params, nominal_capture.scene.tag(t.epc))
+                  for t in scene.targets}
+    else:
+        cov = {t.epc: t.coverage for t in like.targets}
+        bounds = {t.epc: t.bound_m for t in like.targets}
+    errors: dict[str, list[float]] = {t.epc: [] for t in scene.targets}
+    world_means = []
+    for k in range(worlds):
+        world = draw_world(params, seed + k, scene).params  # the same worlds for every layout
+        est = get_method(method).locate(simulate(scene, world, seed=seed + k))
+        got = [t.error_m for t in est.tags if t.located and t.error_m is not None]
+        for t in est.tags:
+            if t.located and t.error_m is not None and t.epc in errors:
+                errors[t.epc].append(float(t.error_m))
+        if got:
+            world_means.append(float(np.mean(got)))
+    targets = []
+    for tag in scene.targets:
+        e = np.array(errors[tag.epc])
+        targets.append(TargetPlan(tag.epc, tag.position_m, tag.plane,
+                                  float(e.mean()) if e.size else math.nan,
+                                  float(np.percentile(e, 90)) if e.size else math.nan,
+                                  e.size / max(worlds, 1), bounds.get(tag.epc), cov.get(tag.epc, {})))
+    all_e = np.array([e for v in errors.values() for e in v])
+    layout = LayoutPlan(name, description, list(scene.references), targets,
+                        float(all_e.mean()) if all_e.size else math.nan,
+                        float(np.percentile(all_e, 90)) if all_e.size else math.nan,
+                        float(np.std(world_means, ddof=1) / math.sqrt(len(world_means)))
+                        if len(world_means) > 1 else math.nan)
+    risks(scene, layout)
+    return layout
+
+
+def risks(scene: Scene, layout: LayoutPlan) -> None:
+    """Fill in ``layout``'s risks and each target's (module docstring, 3)."""
+    pos = np.array([t.position_m for t in layout.targets], dtype=float).reshape(-1, 3)
+    located = [t.mean_m for t in layout.targets if math.isfinite(t.mean_m)]
+    median = float(np.median(located)) if located else math.nan
+    for k, t in enumerate(layout.targets):
+        for sid, c in t.coverage.items():
+            if c.reads == 0 or c.margin_db < 0:
+                t.risks.append(f"outside the powered zone of spin {sid}: {c.margin_db:+.1f} dB at "
+                               f"boresight, {c.reads} reads")
+            elif c.margin_db < WEAK_MARGIN_DB:
+                t.risks.append(f"weakly powered in spin {sid}: {c.margin_db:+.1f} dB margin, less than "
+                               f"the {WEAK_MARGIN_DB:.0f} dB a person walking by fades")
+        if t.plane is not None:
+            normal = np.asarray(scene.plane(t.plane).normal, dtype=float)
+            normal = normal / np.linalg.norm(normal)
+            for ant in scene.antennas:
+                d = ant.position_m - t.position_m
+                angle = math.degrees(math.acos(min(1.0, abs(float(normal @ d)) / np.linalg.norm(d))))
+                if angle > GRAZING_DEG:
+                    t.risks.append(f"grazing: antenna {ant.id} is {angle:.0f}° off the plane's normal")
+        if len(pos) > 1:
+            gaps = np.linalg.norm(pos - pos[k], axis=1)
+            gaps[k] = np.inf
+            if gaps.min() < CROWDED_M:
+                t.risks.append(f"crowded: a neighbour {100 * gaps.min():.0f} cm away detunes it")
+        if not math.isfinite(t.mean_m):
+            t.risks.append("not located in any world")
+        elif math.isfinite(median) and t.mean_m > 2 * median:
+            t.risks.append(f"predicted {100 * t.mean_m:.0f} cm, over twice the layout's median "
+                           f"{100 * median:.0f} cm")
+    refs = layout.references
+    if not refs:
+        layout.risks.append("no reference tags: no timing correction, no path loss, no phase "
+                            "calibration")
+    alone, level = [], []
+    for plane_id in sorted({r.plane for r in refs}, key=str):
+        on = [r for r in refs if r.plane == plane_id and r.position_m is not None]
+        where = f"plane {plane_id}" if plane_id else "no plane"
+        if len(on) == 1:
+            alone.append(where)
+        elif len(on) >= 2 and np.ptp([r.position_m[2] for r in on]) < SAME_HEIGHT_M:
+            level.append(where)
+    if alone:
+        layout.risks.append(f"one reference on {', '.join(alone)}: the timing is corrected by its offset "
+                            "alone")
+    if level:
+        layout.risks.append(f"the references on {', '.join(level)} are at one height: an RSSI path loss "
+                            "fitted to them cannot tell the elevation pattern from range (`paper`, Shen "
+                            "§6.4); phase ranging does not need them apart")
+
+
+# ---------------------------------------------------------------------------- layouts
+
+
+def _plane_frame(scene: Scene, plane_id: str) -> tuple[np.ndarray, np.ndarray]:
+    n = np.asarray(scene.plane(plane_id).normal, dtype=float)
+    n = n / np.linalg.norm(n)
+    along = np.cross([0.0, 0.0, 1.0], n)
+    along = along / np.linalg.norm(along) if np.linalg.norm(along) > 1e-9 else np.array([1.0, 0.0, 0.0])
+    return along, np.cross(n, along)
+
+
+def _face_extent(scene: Scene, plane_id: str):
+    """Where a reference can go on a plane: the face of the shelf that lies on it, inset by
+    ``REFERENCE_INSET_M``, else the targets' extent widened by one pitch. ((u0, u1, v0, v1),
+    the plane's offset, its along and up axes), or None with fewer than two targets on it."""
+    along, up = _plane_frame(scene, plane_id)
+    plane = scene.plane(plane_id)
+    n = np.asarray(plane.normal, dtype=float) / np.linalg.norm(plane.normal)
+    base = float(np.asarray(plane.point_m, dtype=float) @ n) * n
+    pts = np.array([t.position_m for t in scene.targets if t.plane == plane_id and t.position_m is not None])
+    if len(pts) < 2:
+        return None
+    for shelf in scene.shelves:
+        c, sn = math.cos(shelf.yaw_rad), math.sin(shelf.yaw_rad)
+        box = np.array([shelf.center_m + np.array([c * dx - sn * dy, sn * dx + c * dy, dz])
+                        for dx in (-0.5 * shelf.size_m[0], 0.5 * shelf.size_m[0])
+                        for dy in (-0.5 * shelf.size_m[1], 0.5 * shelf.size_m[1])
+                        for dz in (-0.5 * shelf.size_m[2], 0.5 * shelf.size_m[2])])
+        on = np.abs((box - plane.point_m) @ n) < 0.02  # the shelf's corners that lie on the plane
+        if on.sum() == 4:
+            u, v = box[on] @ along, box[on] @ up
+            d = REFERENCE_INSET_M
+            return (u.min() + d, u.max() - d, v.min() + d, v.max() - d), base, along, up
+    u, v = pts @ along, pts @ up
+    columns = np.unique(np.round(u, 3))
+    pitch = float(np.median(np.diff(columns))) if columns.size > 1 else 0.1
+    return (u.min() - pitch, u.max() + pitch, v.min(), v.max()), base, along, up
+
+
+def reference_layouts(scene: Scene) -> list[tuple[str, str, Scene]]:
+    """Other placements of the scene's references (module docstring, 4): on each plane that
+    holds references, at the corners of where a reference can go (`_face_extent`): both
+    diagonals, the bottom and top pairs, and all four corners. The
+    same kind of layout on every plane; the EPCs are the scene's own, a fourth corner's new."""
+    planes = sorted({r.plane for r in scene.references if r.plane is not None})
+    if not planes:
+        return []
+    corners = {}
+    for pid in planes:
+        extent = _face_extent(scene, pid)
+        if extent is None:
+            return []
+        (lo_u, hi_u, lo_v, hi_v), base, along, up = extent
+        at = {"bl": (lo_u, lo_v), "br": (hi_u, lo_v), "tl": (lo_u, hi_v), "tr": (hi_u, hi_v)}
+        corners[pid] = {key: base + cu * along + cv * up for key, (cu, cv) in at.items()}
+    kinds = [("diagonal /", "bottom-left and top-right", ["bl", "tr"]),
+             ("diagonal \\", "top-left and bottom-right", ["tl", "br"]),
+             ("bottom pair", "both bottom corners (adjacent, one height)", ["bl", "br"]),
+             ("top pair", "both top corners (adjacent, one height)", ["tl", "tr"]),
+             ("four corners", "all four corners", ["bl", "br", "tl", "tr"])]
+    out = []
+    for name, what, keys in kinds:
+        moved, extra, gone = {}, [], set()
+        for pid in planes:
+            own = [r for r in scene.references if r.plane == pid]
+            for i, key in enumerate(keys):
+                at = corners[pid][key].copy()
+                if i < len(own):
+                    moved[own[i].epc] = at
+                else:
+                    extra.append(Tag(_new_epc(own[0].epc, i, scene), "reference", at, pid))
+            gone |= {r.epc for r in own[len(keys):]}
+        # in the scene's own order: the simulator draws each tag's gain in turn, so the
+        # targets keep theirs and the layouts differ only where the references are
+        tags = [dataclasses.replace(t, position_m=moved[t.epc]) if t.epc in moved else t
+                for t in scene.tags if t.epc not in gone]
+        out.append((name, what, dataclasses.replace(scene, tags=tags + extra)))
+    return out
+
+
+def _new_epc(like: str, i: int, scene: Scene) -> str:
+    """An EPC no tag of ``scene`` has, in the style of ``like`` (same length, hex)."""
+    taken = {t.epc for t in scene.tags}
+    n = int(like, 16) if all(c in "0123456789abcdefABCDEF" for c in like) else 0
+    width = len(like)
+    k = 1
+    while True:
+        epc = f"{(n + 0xF00 + i * 0x10 + k) % (16 ** width):0{width}X}"
+        if epc not in taken:
+            return epc
+        k += 1
+
+
+def plan(scene: Scene, params, worlds: int = 2, seed: int = 0, method: str = "fused",
+         alternatives: bool = True) -> Plan:
+    """The scene's forecast and, with ``alternatives``, every `reference_layouts` one on the
+    same worlds, best first."""
+    t0 = time.perf_counter()
+    current = evaluate(scene, params, worlds, seed, method)
+    alts = []
+    if alternatives:
+        for name, what, other in reference_layouts(scene):
+            alts.append(evaluate(other, params, worlds, seed, method, name, what, like=current))
+        alts.sort(key=lambda lay: lay.mean_m if math.isfinite(lay.mean_m) else math.inf)
+    return Plan(scene, method, worlds, current, alts, time.perf_counter() - t0)
+
+
+__all__ = ["Coverage", "LayoutPlan", "Plan", "TargetPlan", "coverage", "evaluate", "plan",
+           "reference_layouts", "risks"]

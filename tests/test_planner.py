@@ -1,0 +1,107 @@
+"""The deployment planner (`antspin.planner`, `antspin plan`): its forecast against a Monte
+Carlo it did not see, the paper's finding on reference pairs, the risks it names, the command."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from antspin.methods import get_method
+from antspin.planner import evaluate, reference_layouts
+from antspin.scene import Tag
+from antspin.sim import load_scene, simulate
+from antspin.sim.family import draw_world
+from app.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER_2D = ROOT / "assets" / "scenes" / "paper-2d.json"
+
+
+def _front_shelf(n_targets: int = 12):
+    """paper-2d's front shelf alone: its two diagonal references and ``n_targets`` targets."""
+    scene, params = load_scene(PAPER_2D)
+    targets = [t for t in scene.targets if t.plane == "front"][:n_targets]
+    refs = [t for t in scene.references if t.plane == "front"]
+    return dataclasses.replace(scene, tags=refs + targets, planes=[scene.plane("front")]), params
+
+
+def test_forecast_agrees_with_a_monte_carlo_on_other_worlds_within_their_noise():
+    """The forecast (3 worlds) against 6 worlds it never drew: the worlds' means spread by
+    about 40 % of their mean here, so the two agree to their combined standard error (twice
+    it), not to a fixed share; a forecast of the nominal world (about 5 cm) would not."""
+    scene, params = _front_shelf()
+    forecast = evaluate(scene, params, worlds=3, seed=0)
+    means = []
+    for seed in range(50, 56):
+        est = get_method("fused").locate(simulate(scene, draw_world(params, seed, scene).params, seed=seed))
+        means.append(float(np.mean([t.error_m for t in est.tags if t.located])))
+    measured, se = float(np.mean(means)), float(np.std(means, ddof=1) / np.sqrt(len(means)))
+    assert abs(forecast.mean_m - measured) <= 2 * np.hypot(forecast.spread_m, se), (forecast.mean_m, measured)
+    assert 0 < forecast.spread_m < forecast.mean_m
+    assert all(t.bound_m is not None and t.bound_m < t.mean_m for t in forecast.targets)
+
+
+def test_a_diagonal_reference_pair_beats_an_adjacent_one_as_shen_found():
+    """Shen §6.4 with the paper's method: references at one height leave its path loss blind
+    to height; the planner says so, and forecasts the diagonal pair better."""
+    scene, params = _front_shelf()
+    layouts = {name: other for name, _, other in reference_layouts(scene)}
+    diagonal = evaluate(layouts["diagonal /"], params, worlds=2, method="paper")
+    adjacent = evaluate(layouts["bottom pair"], params, worlds=2, method="paper")
+    assert diagonal.mean_m < adjacent.mean_m
+    assert any("one height" in r for r in adjacent.risks)
+    assert not any("one height" in r for r in diagonal.risks)
+    # the layouts move the references only, in the scene's order
+    moved = layouts["diagonal /"]
+    assert [t.epc for t in moved.tags] == [t.epc for t in scene.tags]
+    assert all(np.array_equal(a.position_m, b.position_m)
+               for a, b in zip(moved.targets, scene.targets, strict=True))
+
+
+def test_risks_name_the_unpowered_the_crowded_and_the_grazing():
+    scene, params = _front_shelf(6)
+    far = Tag("E2801160600002040000FA01", "target", np.array([9.0, 0.75, 0.45]), "front")
+    first = scene.targets[0]
+    twin = dataclasses.replace(first, epc="E2801160600002040000FA02",
+                               position_m=first.position_m + np.array([0.03, 0.0, 0.0]))
+    scene = dataclasses.replace(scene, tags=[*scene.tags, far, twin])
+    plan = {t.epc: t for t in evaluate(scene, params, worlds=1).targets}
+    assert any("outside the powered zone" in r for r in plan[far.epc].risks)
+    assert any("grazing" in r for r in plan[far.epc].risks)
+    assert any("crowded" in r for r in plan[twin.epc].risks)
+    assert any("crowded" in r for r in plan[first.epc].risks)
+    quiet = [t for t in plan.values() if t.epc not in {far.epc, twin.epc, first.epc}]
+    assert quiet and not any("powered zone" in r or "crowded" in r for t in quiet for r in t.risks)
+
+
+def test_plan_command_prints_the_forecast_and_writes_a_heat_map(tmp_path, capsys):
+    doc = json.loads(PAPER_2D.read_text())
+    front = [t for t in doc["tags"] if t.get("plane") == "front"]
+    doc["tags"] = [t for t in front if t.get("role") == "reference"] + \
+        [t for t in front if t.get("role") != "reference"][:10]
+    path = tmp_path / "front.json"
+    path.write_text(json.dumps(doc))
+    assert main(["plan", str(path), "--worlds", "1", "--no-alternatives", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "Predicted error: mean" in out and "Coverage:" in out
+    png = tmp_path / "plan-front-front.png"
+    assert png.exists() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["plan", str(tmp_path / "missing.json")]) == 2
+    assert "missing.json" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("scene_name", ["paper-2d", "courier-room", "dense-shelf"])
+def test_reference_layouts_put_references_on_their_planes(scene_name):
+    scene, _ = load_scene(ROOT / "assets" / "scenes" / f"{scene_name}.json")
+    layouts = reference_layouts(scene)
+    assert len(layouts) == 5
+    for _, _, other in layouts:
+        assert len(other.targets) == len(scene.targets)
+        for r in other.references:
+            plane = other.plane(r.plane)
+            n = plane.normal / np.linalg.norm(plane.normal)
+            assert abs(float((r.position_m - plane.point_m) @ n)) < 1e-9
