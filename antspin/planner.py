@@ -15,7 +15,9 @@ does better?" from the same physics the benches judge the estimators on:
 3. `risks`: plain-language reasons a target or a reference layout is at risk.
 4. `reference_layouts`: other placements of the reference tags among candidate positions
    (the corners of the shelf face each plane lies on: a diagonal pair, adjacent pairs, all
-   four), each evaluated as in 2 on the same worlds; `plan` ranks them.
+   four), and `antenna_layouts`: the antennas lower, higher, closer and farther; each
+   evaluated as in 2 on the same worlds (common random numbers: the layouts differ by the
+   layout, not by the draw); `plan` ranks them.
 
 Shen et al. found that a diagonal reference pair beats an adjacent one and that the error
 has a U-shape in the antenna's distance (§6.4); the planner measures both in the scene at
@@ -44,6 +46,8 @@ GRAZING_DEG = 60.0
 CROWDED_M = 0.05
 #: How far inside a shelf face's edges a candidate reference goes (it is stuck on the face).
 REFERENCE_INSET_M = 0.05
+#: How far `antenna_layouts` moves the antennas.
+ANTENNA_STEP_M = 0.25
 #: References closer in height than this cannot tell a height from a range.
 SAME_HEIGHT_M = 0.10
 
@@ -86,6 +90,7 @@ class LayoutPlan:
     p90_m: float
     spread_m: float  # standard error of the mean over the worlds: the forecast's own noise
     risks: list[str] = field(default_factory=list)
+    antennas: list = field(default_factory=list)  # the layout's antennas (`antspin.scene.Antenna`)
 
 
 @dataclass
@@ -188,7 +193,7 @@ def evaluate(scene: Scene, params, worlds: int = 2, seed: int = 0, method: str =
                         float(all_e.mean()) if all_e.size else math.nan,
                         float(np.percentile(all_e, 90)) if all_e.size else math.nan,
                         float(np.std(world_means, ddof=1) / math.sqrt(len(world_means)))
-                        if len(world_means) > 1 else math.nan)
+                        if len(world_means) > 1 else math.nan, antennas=list(scene.antennas))
     risks(scene, layout)
     return layout
 
@@ -325,6 +330,40 @@ def reference_layouts(scene: Scene) -> list[tuple[str, str, Scene]]:
     return out
 
 
+def antenna_layouts(scene: Scene, step_m: float = ANTENNA_STEP_M) -> list[tuple[str, str, Scene]]:
+    """The antennas moved (module docstring, 4): ``step_m`` lower and higher, and, where an
+    antenna's targets lie to one side of it, ``step_m`` closer to them and farther away
+    (the U-shape of Shen §6.4). Every antenna moves at once, each towards its own targets."""
+    pts = np.array([t.position_m for t in scene.targets if t.position_m is not None]).reshape(-1, 3)
+    if not len(pts) or not scene.antennas:
+        return []
+    towards = {}
+    for a in scene.antennas:
+        d = pts[:, :2].mean(axis=0) - a.position_m[:2]
+        towards[a.id] = np.r_[d / np.linalg.norm(d), 0.0] if np.linalg.norm(d) > 0.3 else None
+
+    def moved(name: str, what: str, offset) -> tuple[str, str, Scene] | None:
+        ants = []
+        for a in scene.antennas:
+            off = offset(a)
+            if off is None:
+                return None
+            p = a.position_m + off
+            if p[2] < 0.2 or np.min(np.linalg.norm(pts[:, :2] - p[:2], axis=1)) < 0.3:
+                return None  # on the floor, or in the shelf
+            ants.append(dataclasses.replace(a, position_m=p))
+        return name, what, dataclasses.replace(scene, antennas=ants)
+
+    step = f"{100 * step_m:.0f} cm"
+    out = [moved(f"{step} lower", f"the antennas {step} lower", lambda a: np.array([0.0, 0.0, -step_m])),
+           moved(f"{step} higher", f"the antennas {step} higher", lambda a: np.array([0.0, 0.0, step_m])),
+           moved(f"{step} closer", f"the antennas {step} closer to their targets",
+                 lambda a: None if towards[a.id] is None else step_m * towards[a.id]),
+           moved(f"{step} farther", f"the antennas {step} farther from their targets",
+                 lambda a: None if towards[a.id] is None else -step_m * towards[a.id])]
+    return [o for o in out if o is not None]
+
+
 def _new_epc(like: str, i: int, scene: Scene) -> str:
     """An EPC no tag of ``scene`` has, in the style of ``like`` (same length, hex)."""
     taken = {t.epc for t in scene.tags}
@@ -339,18 +378,22 @@ def _new_epc(like: str, i: int, scene: Scene) -> str:
 
 
 def plan(scene: Scene, params, worlds: int = 2, seed: int = 0, method: str = "fused",
-         alternatives: bool = True) -> Plan:
+         alternatives: bool = True, antennas: bool = False) -> Plan:
     """The scene's forecast and, with ``alternatives``, every `reference_layouts` one on the
-    same worlds, best first."""
+    same worlds, best first; with ``antennas`` the `antenna_layouts` too (their coverage and
+    bound are their own: the antennas move)."""
     t0 = time.perf_counter()
     current = evaluate(scene, params, worlds, seed, method)
     alts = []
     if alternatives:
         for name, what, other in reference_layouts(scene):
             alts.append(evaluate(other, params, worlds, seed, method, name, what, like=current))
-        alts.sort(key=lambda lay: lay.mean_m if math.isfinite(lay.mean_m) else math.inf)
+    if antennas:
+        for name, what, other in antenna_layouts(scene):
+            alts.append(evaluate(other, params, worlds, seed, method, name, what))
+    alts.sort(key=lambda lay: lay.mean_m if math.isfinite(lay.mean_m) else math.inf)
     return Plan(scene, method, worlds, current, alts, time.perf_counter() - t0)
 
 
-__all__ = ["Coverage", "LayoutPlan", "Plan", "TargetPlan", "coverage", "evaluate", "plan",
+__all__ = ["Coverage", "LayoutPlan", "Plan", "TargetPlan", "antenna_layouts", "coverage", "evaluate", "plan",
            "reference_layouts", "risks"]

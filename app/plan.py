@@ -1,10 +1,12 @@
 """``antspin plan SCENE``: the deployment planner's summary and heat maps (`antspin.planner`).
 
     antspin plan paper-2d [--worlds 2] [--seed 0] [--method fused] [--out DIR] [--no-alternatives]
+                          [--antennas]
 
 Prints the predicted error of the scene's layout, the targets at risk and why, and the
-reference layouts ranked on the same worlds; writes a PNG heat map of the predicted error
-per plane (a top view for targets on no plane) into ``--out``.
+reference layouts (with ``--antennas`` the antenna placements too) ranked on the same
+worlds; writes a PNG heat map of the predicted error per plane (a top view for targets on
+no plane) into ``--out``.
 """
 
 from __future__ import annotations
@@ -51,7 +53,7 @@ def summary(p) -> str:
     for r in cur.risks:
         lines.append(f"Layout: {r}")
     if p.alternatives:
-        lines.append("Reference layouts, on the same worlds (mean / p90 cm, change of the mean):")
+        lines.append("Other layouts, on the same worlds (mean / p90 cm, change of the mean):")
         for lay in sorted([cur, *p.alternatives], key=lambda lay: lay.mean_m if math.isfinite(lay.mean_m)
                           else math.inf):
             change = (lay.mean_m - cur.mean_m) / cur.mean_m if cur.mean_m and math.isfinite(lay.mean_m) else 0
@@ -62,11 +64,37 @@ def summary(p) -> str:
             for r in lay.risks if lay is not cur else []:
                 lines.append(f"      {r}")
         best = p.best
+        if best is not cur:
+            lines.append(f"Recommended: {best.name} ({best.description}):")
+            lines += [f"  {line}" for line in _moves(p.scene, best)]
         if best is not cur and math.isfinite(cur.spread_m) and cur.mean_m - best.mean_m < 2 * cur.spread_m:
             lines.append(f"The best layout's gain ({_cm(cur.mean_m - best.mean_m)} cm) is within twice the "
                          f"forecast's noise ({_cm(cur.spread_m)} cm): run with more --worlds before moving "
                          "tags.")
     return "\n".join(lines)
+
+
+def _moves(scene, layout) -> list[str]:
+    """What to move to get ``layout`` from ``scene``: each reference or antenna, from where to
+    where (cm)."""
+    def cm(v) -> str:
+        return "(" + ", ".join(f"{100 * float(c):.0f}" for c in v) + ") cm"
+
+    out = []
+    before = {t.epc: t for t in scene.references}
+    for r in layout.references:
+        old = before.get(r.epc)
+        if old is None:
+            out.append(f"add reference {r.epc} at {cm(r.position_m)} on plane {r.plane}")
+        elif not (old.position_m == r.position_m).all():
+            out.append(f"reference {r.epc}: {cm(old.position_m)} -> {cm(r.position_m)}")
+    kept = {r.epc for r in layout.references}
+    out += [f"remove reference {epc}" for epc in before if epc not in kept]
+    for a in layout.antennas:
+        old = scene.antenna(a.id)
+        if not (old.position_m == a.position_m).all():
+            out.append(f"antenna {a.id}: {cm(old.position_m)} -> {cm(a.position_m)}")
+    return out
 
 
 def heat_maps(p, out: Path, stem: str) -> list[Path]:
@@ -147,7 +175,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     scene, params = load_scene(path)
     scene.extra.setdefault("name", path.stem)
     p = plan(scene, params, worlds=args.worlds, seed=args.seed, method=args.method,
-             alternatives=not args.no_alternatives)
+             alternatives=not args.no_alternatives, antennas=args.antennas)
     print(summary(p))
     for f in heat_maps(p, args.out, path.stem):
         print(f"heat map: {f}")
@@ -167,4 +195,6 @@ def register(sub) -> None:
                     help=f"the method to forecast (default: {DEFAULT_METHOD})")
     pl.add_argument("--out", type=Path, default=Path("."), help="folder for the heat maps (default .)")
     pl.add_argument("--no-alternatives", action="store_true", help="forecast the scene's layout only")
+    pl.add_argument("--antennas", action="store_true",
+                    help="also move the antennas (lower, higher, closer, farther); about twice as long")
     pl.set_defaults(func=cmd_plan)

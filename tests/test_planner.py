@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from antspin.methods import get_method
-from antspin.planner import evaluate, reference_layouts
+from antspin.planner import antenna_layouts, evaluate, reference_layouts
 from antspin.scene import Tag
 from antspin.sim import load_scene, simulate
 from antspin.sim.family import draw_world
@@ -105,3 +105,20 @@ def test_reference_layouts_put_references_on_their_planes(scene_name):
             plane = other.plane(r.plane)
             n = plane.normal / np.linalg.norm(plane.normal)
             assert abs(float((r.position_m - plane.point_m) @ n)) < 1e-9
+
+
+def test_antenna_layouts_move_every_antenna_towards_and_away_from_its_targets():
+    scene, _ = load_scene(ROOT / "assets" / "scenes" / "dense-shelf.json")
+    layouts = {name: other for name, _, other in antenna_layouts(scene)}
+    assert set(layouts) == {"25 cm lower", "25 cm higher", "25 cm closer", "25 cm farther"}
+    a = scene.antennas[0].position_m
+    shelf_y = float(np.mean([t.position_m[1] for t in scene.targets]))
+    assert layouts["25 cm lower"].antennas[0].position_m[2] == pytest.approx(a[2] - 0.25)
+    closer = layouts["25 cm closer"].antennas[0].position_m
+    farther = layouts["25 cm farther"].antennas[0].position_m
+    assert abs(closer[1] - shelf_y) == pytest.approx(abs(a[1] - shelf_y) - 0.25)
+    assert abs(farther[1] - shelf_y) == pytest.approx(abs(a[1] - shelf_y) + 0.25)
+    assert all(o.tags == scene.tags for o in layouts.values())
+    # paper-2d's antenna stands between its two shelves: no side to move to
+    two_sided, _ = load_scene(PAPER_2D)
+    assert {name for name, _, _ in antenna_layouts(two_sided)} == {"25 cm lower", "25 cm higher"}
