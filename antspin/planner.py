@@ -236,16 +236,16 @@ def risks(scene: Scene, layout: LayoutPlan) -> None:
     alone, level = [], []
     for plane_id in sorted({r.plane for r in refs}, key=str):
         on = [r for r in refs if r.plane == plane_id and r.position_m is not None]
-        where = f"plane {plane_id}" if plane_id else "no plane"
+        where = f"on plane {plane_id}" if plane_id else "off the planes"
         if len(on) == 1:
             alone.append(where)
         elif len(on) >= 2 and np.ptp([r.position_m[2] for r in on]) < SAME_HEIGHT_M:
             level.append(where)
     if alone:
-        layout.risks.append(f"one reference on {', '.join(alone)}: the timing is corrected by its offset "
+        layout.risks.append(f"one reference {', '.join(alone)}: the timing is corrected by its offset "
                             "alone")
     if level:
-        layout.risks.append(f"the references on {', '.join(level)} are at one height: an RSSI path loss "
+        layout.risks.append(f"the references {', '.join(level)} are at one height: an RSSI path loss "
                             "fitted to them cannot tell the elevation pattern from range (`paper`, Shen "
                             "§6.4); phase ranging does not need them apart")
 
@@ -290,14 +290,15 @@ def _face_extent(scene: Scene, plane_id: str):
 
 
 def reference_layouts(scene: Scene) -> list[tuple[str, str, Scene]]:
-    """Other placements of the scene's references (module docstring, 4): on each plane that
+    """Other placements of the scene's references (module docstring, 4). On each plane that
     holds references, at the corners of where a reference can go (`_face_extent`): both
-    diagonals, the bottom and top pairs, and all four corners. The
-    same kind of layout on every plane; the EPCs are the scene's own, a fourth corner's new."""
+    diagonals, the bottom and top pairs, and all four corners, the same kind of layout on
+    every plane. References on no plane (a 3-D scene) go to the corners of the box the
+    targets are in (`_box_corners`): a body diagonal, alternate corners, the bottom and top
+    four, all eight. The EPCs are the scene's own; a corner more than it has gets a new one."""
     planes = sorted({r.plane for r in scene.references if r.plane is not None})
-    if not planes:
-        return []
-    corners = {}
+    loose = [r for r in scene.references if r.plane is None]
+    corners: dict[str | None, dict[str, np.ndarray]] = {}
     for pid in planes:
         extent = _face_extent(scene, pid)
         if extent is None:
@@ -305,15 +306,30 @@ def reference_layouts(scene: Scene) -> list[tuple[str, str, Scene]]:
         (lo_u, hi_u, lo_v, hi_v), base, along, up = extent
         at = {"bl": (lo_u, lo_v), "br": (hi_u, lo_v), "tl": (lo_u, hi_v), "tr": (hi_u, hi_v)}
         corners[pid] = {key: base + cu * along + cv * up for key, (cu, cv) in at.items()}
-    kinds = [("diagonal /", "bottom-left and top-right", ["bl", "tr"]),
-             ("diagonal \\", "top-left and bottom-right", ["tl", "br"]),
-             ("bottom pair", "both bottom corners (adjacent, one height)", ["bl", "br"]),
-             ("top pair", "both top corners (adjacent, one height)", ["tl", "tr"]),
-             ("four corners", "all four corners", ["bl", "br", "tl", "tr"])]
+    if planes:
+        kinds = [("diagonal /", "bottom-left and top-right", ["bl", "tr"]),
+                 ("diagonal \\", "top-left and bottom-right", ["tl", "br"]),
+                 ("bottom pair", "both bottom corners (adjacent, one height)", ["bl", "br"]),
+                 ("top pair", "both top corners (adjacent, one height)", ["tl", "tr"]),
+                 ("four corners", "all four corners", ["bl", "br", "tl", "tr"])]
+        groups = planes
+    elif loose:
+        box = _box_corners(scene)
+        if box is None:
+            return []
+        corners[None] = box
+        kinds = [("body diagonal", "two opposite corners of the targets' box", ["---", "+++"]),
+                 ("alternate corners", "four corners, no two on an edge", ["---", "++-", "+-+", "-++"]),
+                 ("bottom four", "the four bottom corners (one height)", ["---", "+--", "-+-", "++-"]),
+                 ("top four", "the four top corners (one height)", ["--+", "+-+", "-++", "+++"]),
+                 ("eight corners", "every corner of the targets' box", sorted(box))]
+        groups = [None]
+    else:
+        return []
     out = []
     for name, what, keys in kinds:
         moved, extra, gone = {}, [], set()
-        for pid in planes:
+        for pid in groups:
             own = [r for r in scene.references if r.plane == pid]
             for i, key in enumerate(keys):
                 at = corners[pid][key].copy()
@@ -328,6 +344,26 @@ def reference_layouts(scene: Scene) -> list[tuple[str, str, Scene]]:
                 for t in scene.tags if t.epc not in gone]
         out.append((name, what, dataclasses.replace(scene, tags=tags + extra)))
     return out
+
+
+def _box_corners(scene: Scene) -> dict[str, np.ndarray] | None:
+    """The eight corners (keys like ``"+-+"``: the sign of x, y, z) of the box references can
+    go in: the shelf that holds most targets, inset by ``REFERENCE_INSET_M``, else the targets'
+    own bounding box; None without two targets."""
+    pts = np.array([t.position_m for t in scene.targets if t.position_m is not None]).reshape(-1, 3)
+    if len(pts) < 2:
+        return None
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    best = 0
+    for shelf in scene.shelves:
+        half = 0.5 * np.asarray(shelf.size_m, dtype=float)
+        inside = int(np.all(np.abs(pts - shelf.center_m) <= half + 1e-6, axis=1).sum())
+        if inside > best and abs(shelf.yaw_rad) < 1e-9:  # an axis-aligned rack
+            best = inside
+            lo, hi = shelf.center_m - half + REFERENCE_INSET_M, shelf.center_m + half - REFERENCE_INSET_M
+    ends = (lo, hi)
+    return {f"{sx}{sy}{sz}": np.array([ends[sx == "+"][0], ends[sy == "+"][1], ends[sz == "+"][2]])
+            for sx in "-+" for sy in "-+" for sz in "-+"}
 
 
 def antenna_layouts(scene: Scene, step_m: float = ANTENNA_STEP_M) -> list[tuple[str, str, Scene]]:

@@ -59,7 +59,7 @@ def summary(p) -> str:
             change = (lay.mean_m - cur.mean_m) / cur.mean_m if cur.mean_m and math.isfinite(lay.mean_m) else 0
             mark = "  <- best" if lay is p.best else ""
             tail = "" if lay is cur else f"  {100 * change:+.0f} %"
-            lines.append(f"  {lay.name:14s} {_cm(lay.mean_m):>6s} / {_cm(lay.p90_m):>6s}{tail}  "
+            lines.append(f"  {lay.name:18s} {_cm(lay.mean_m):>6s} / {_cm(lay.p90_m):>6s}{tail}  "
                          f"({lay.description}){mark}")
             for r in lay.risks if lay is not cur else []:
                 lines.append(f"      {r}")

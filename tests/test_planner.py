@@ -94,14 +94,19 @@ def test_plan_command_prints_the_forecast_and_writes_a_heat_map(tmp_path, capsys
     assert "missing.json" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("scene_name", ["paper-2d", "courier-room", "dense-shelf"])
-def test_reference_layouts_put_references_on_their_planes(scene_name):
+@pytest.mark.parametrize("scene_name", ["paper-2d", "courier-room", "dense-shelf", "paper-3d"])
+def test_reference_layouts_put_references_on_their_planes_or_at_the_racks_corners(scene_name):
     scene, _ = load_scene(ROOT / "assets" / "scenes" / f"{scene_name}.json")
     layouts = reference_layouts(scene)
     assert len(layouts) == 5
     for _, _, other in layouts:
         assert len(other.targets) == len(scene.targets)
         for r in other.references:
+            if r.plane is None:  # paper-3d: inside its rack, at a corner
+                rack = scene.shelves[0]
+                inset = np.abs(r.position_m - rack.center_m) - 0.5 * np.asarray(rack.size_m)
+                assert np.allclose(inset, -0.05)
+                continue
             plane = other.plane(r.plane)
             n = plane.normal / np.linalg.norm(plane.normal)
             assert abs(float((r.position_m - plane.point_m) @ n)) < 1e-9
