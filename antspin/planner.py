@@ -91,6 +91,7 @@ class LayoutPlan:
     spread_m: float  # standard error of the mean over the worlds: the forecast's own noise
     risks: list[str] = field(default_factory=list)
     antennas: list = field(default_factory=list)  # the layout's antennas (`antspin.scene.Antenna`)
+    scene: Scene | None = None  # the layout itself
 
 
 @dataclass
@@ -193,7 +194,7 @@ def evaluate(scene: Scene, params, worlds: int = 2, seed: int = 0, method: str =
                         float(all_e.mean()) if all_e.size else math.nan,
                         float(np.percentile(all_e, 90)) if all_e.size else math.nan,
                         float(np.std(world_means, ddof=1) / math.sqrt(len(world_means)))
-                        if len(world_means) > 1 else math.nan, antennas=list(scene.antennas))
+                        if len(world_means) > 1 else math.nan, antennas=list(scene.antennas), scene=scene)
     risks(scene, layout)
     return layout
 

@@ -184,6 +184,42 @@ def demo_flow_shots(out_dir: Path, size=(1600, 900)) -> list[Path]:
     return outs
 
 
+def plan_shot(out_dir: Path, size=(1600, 900)) -> list[Path]:
+    """The studio's Plan panel on the dense shelf: the forecast run from the page, its map on
+    the shelf face and the ranked layouts in the panel (``studio-plan.png``)."""
+    from app.viewer.studio import Studio
+
+    with tempfile.TemporaryDirectory() as tmp, \
+            Studio(port=sinks.free_port(), work=Path(tmp) / "work") as studio, browser.page(*size) as pg:
+        studio.load_scene(SCENE.parent / "dense-shelf.json", seed=1, locate=False)
+        pg.goto(studio.url(), wait_until="domcontentloaded")
+        pg.add_style_tag(content=browser.HIDE_NOTICES)
+        pg.get_by_text("ANTspin studio").first.wait_for(timeout=30_000)
+        pg.get_by_text("Plan", exact=True).first.click()
+        browser.press(pg, "Forecast this layout")
+        deadline = time.monotonic() + 300
+        while (studio.plan is None or studio.forecasting) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        if studio.plan is None:
+            raise RuntimeError(f"the forecast did not finish: {studio.g_plan_text.content}")
+        # from beside the antenna, facing the shelf: the map is on the faces it looks at
+        import numpy as np
+
+        c = np.mean([t.position_m for t in studio.scene.targets], axis=0)
+        a = studio.scene.antennas[0].position_m
+        back = np.r_[(a - c)[:2], 0.0]
+        side = np.array([-back[1], back[0], 0.0])
+        eye, target = c + 1.5 * back - 0.45 * side + np.array([0.0, 0.0, 0.35]), c
+        for client in studio.server.get_clients().values():
+            client.camera.position, client.camera.look_at = tuple(eye), tuple(target)
+        _settle(pg)
+        pg.mouse.move(size[0] // 2, size[1] - 20)
+        time.sleep(2.0)
+        out = out_dir / "studio-plan.png"
+        pg.screenshot(path=str(out))
+    return [out]
+
+
 def device_shots(out_dir: Path, seed: int, speed_deg_s: float = 24.0, size=(1600, 900)) -> list[Path]:
     """A live spin through the LLRP and GRBL emulators: recorded by `SpinSession` and logged
     to Rerun as it came (shot mid-spin), and the same in the studio while it turns."""
@@ -265,7 +301,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=ROOT / "docs" / "img")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--time", type=float, help="Rerun time cursor, seconds (default 97; with --rrd the end)")
-    p.add_argument("--only", choices=["rerun", "studio", "devices"],
+    p.add_argument("--only", choices=["rerun", "studio", "devices", "plan"],
                    help="make one set of screenshots only (devices: a live spin through the emulators)")
     p.add_argument("--rrd", type=Path, help="only a screenshot of this .rrd (with --png)")
     p.add_argument("--png", type=Path, help="with --rrd: where the screenshot goes")
@@ -309,6 +345,9 @@ def screenshots(args) -> list[Path]:
         else:
             made += studio_shots(SCENE, args.seed, args.out, tag.epc)
             made += demo_flow_shots(args.out)
+            made += plan_shot(args.out)
+    if args.only == "plan":
+        made += plan_shot(args.out)
     if args.only in (None, "devices"):
         made += device_shots(args.out, args.seed)
     return made

@@ -149,3 +149,37 @@ def test_a_demo_by_clicks_open_spin_switch_method_export(demo):
         assert dl.value.suggested_filename == "paper-2d-sample-paper.csv"
         assert open(dl.value.path(), encoding="utf-8").readline().startswith("epc,x_m")
         assert not errors, errors
+
+
+def test_plan_panel_in_chromium_forecast_and_a_moved_reference_change_the_map(demo):
+    from pathlib import Path
+
+    scenes = Path(__file__).resolve().parents[1] / "assets" / "scenes"
+    demo.load_scene(scenes / "dense-shelf.json", seed=1, locate=False)
+
+    def forecast_done(previous, timeout_s: float = 300.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while (demo.plan is previous or demo.forecasting) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert demo.plan is not previous and not demo.forecasting, "the forecast did not finish"
+
+    with browser.page(1280, 760) as pg:
+        errors = browser.open_studio(pg, demo.url())
+        pg.get_by_text("Plan", exact=True).first.click()  # the folder opens
+        browser.press(pg, "Forecast this layout")
+        forecast_done(None)
+        pg.get_by_text("Predicted error", exact=False).first.wait_for(timeout=30_000)
+        time.sleep(2.0)
+        before_px = browser.canvas_pixels(pg)
+        before = np.array(demo.server.scene.get_handle_by_name("/plan/map").batched_colors)
+        ref = demo.scene.references[0]
+        first = demo.plan
+        demo.move_reference(ref.epc, ref.position_m + np.array([0.0, 0.0, 0.2]))  # what a gizmo drag calls
+        forecast_done(first)
+        time.sleep(2.0)
+        after_px = browser.canvas_pixels(pg)
+        after = np.array(demo.server.scene.get_handle_by_name("/plan/map").batched_colors)
+        assert not np.array_equal(before, after)  # the map was redrawn with the new forecast
+        changed = (np.abs(before_px.astype(int) - after_px.astype(int)).sum(axis=-1) > 30).mean()
+        assert changed > 1e-4, f"the canvas did not change ({changed:.6f} of its pixels)"
+        assert not errors, errors

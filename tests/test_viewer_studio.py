@@ -281,3 +281,37 @@ def test_implausible_tags_are_boxed_where_estimated_and_counted(studio):
     studio.method = "paper"
     studio.relocate()
     assert ("/tags/implausible" in studio.nodes) == bool(studio.estimates.implausible_tags)
+
+
+def test_plan_panel_forecasts_maps_follows_a_drag_and_applies_the_best_layout(studio, page):
+    studio.load_scene(SCENES / "dense-shelf.json", seed=1, locate=False)
+    page.press("Forecast this layout")
+    until(lambda: studio.plan is not None and not studio.forecasting, "the forecast", timeout_s=240)
+    first = studio.plan
+    node = studio.server.scene.get_handle_by_name("/plan/map")
+    assert studio.picks["/plan/map"] == [t.epc for t in first.current.targets]
+    colors = np.array(node.batched_colors)
+    assert len(colors) == len(studio.scene.targets) and len({tuple(c) for c in colors}) > 3
+    assert "**Predicted error**" in studio.g_plan_text.content and "recommended" in studio.g_plan_text.content
+    assert first.alternatives and not studio.g_plan_apply.disabled  # dense-shelf's pair is not the best
+    # a reference dragged: the layout alone is forecast again, and the map follows
+    page.set("Move antennas & references", True)
+    until(lambda: any(k.startswith("ref/") for k in studio.gizmos), "the references' gizmos")
+    ref = studio.scene.references[0]
+    page.drag(f"/gizmos/ref/{ref.epc}", ref.position_m + [0.0, 0.0, 0.2])
+    until(lambda: studio.plan is not first and not studio.forecasting, "the forecast after the drag",
+          timeout_s=240)
+    moved = studio.plan
+    assert np.allclose(next(r for r in moved.current.references if r.epc == ref.epc).position_m,
+                       ref.position_m + [0.0, 0.0, 0.2])
+    assert not np.array_equal(np.array(studio.server.scene.get_handle_by_name("/plan/map").batched_colors),
+                              colors)
+    # apply: the first forecast's best layout, for the references
+    studio.plan = first
+    best = first.best
+    page.press("Apply the recommended layout")
+    until(lambda: not studio.forecasting and studio.plan is not first, "the applied layout's forecast",
+          timeout_s=240)
+    got = {r.epc: r.position_m for r in studio.scene.references}
+    assert {r.epc for r in best.references} == set(got)
+    assert all(np.allclose(got[r.epc], r.position_m) for r in best.references)

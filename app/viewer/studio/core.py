@@ -22,12 +22,14 @@ from .export_panel import ExportPanel
 from .layers_panel import LayersPanel
 from .live_spins import LiveSpins
 from .method_panel import MethodPanel
+from .plan_panel import PlanPanel
 from .scene_view import SceneView
 from .tag_panel import TagPanel
 from .texts import TAG_HINT
 
 
-class Studio(DataPanel, MethodPanel, LayersPanel, EditPanel, TagPanel, ExportPanel, LiveSpins, SceneView):
+class Studio(DataPanel, MethodPanel, LayersPanel, EditPanel, PlanPanel, TagPanel, ExportPanel, LiveSpins,
+             SceneView):
     """The studio's state and its Viser server; each panel's behaviour is in its own module."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = 8080, *, method: str = DEFAULT_METHOD,
@@ -84,6 +86,7 @@ class Studio(DataPanel, MethodPanel, LayersPanel, EditPanel, TagPanel, ExportPan
         self._build_method_panel(gui)
         self._build_layers_panel(gui)
         self._build_edit_panel(gui)
+        self._build_plan_panel(gui)
         self._build_tag_panel(gui)
         self._build_export_panel(gui)
 
@@ -130,7 +133,9 @@ class Studio(DataPanel, MethodPanel, LayersPanel, EditPanel, TagPanel, ExportPan
             self.stop_spin(wait=True)
         with self.lock:
             self.selected, self.stopped, self.estimates = None, False, None
-            for prefix in ("/reads", "/selection", "/rays", "/errors", "/tags"):
+            self.plan = None  # a forecast of what was open before
+            self.g_plan_apply.disabled = True
+            for prefix in ("/reads", "/selection", "/rays", "/errors", "/tags", "/plan"):
                 self._remove(prefix)
             self.g_plot.visible = False
             self.g_tag.content = TAG_HINT

@@ -48,6 +48,7 @@ class EditPanel:
             if node is not None:
                 node.position = tuple(p)
             self.g_summary.content = self._summary_text() + f"\n\nantenna {antenna_id} moved: press *Re-run*"
+        self.layout_moved()
 
     def move_reference(self, epc: str, position) -> None:
         """Put a reference tag elsewhere (for a scene: physically; for a capture: its declared position)."""
@@ -63,3 +64,4 @@ class EditPanel:
             if lab is not None:
                 lab.position = tuple(p + [0, 0, 0.05])
             self.g_summary.content = self._summary_text() + f"\n\nreference {epc[-4:]} moved: press *Re-run*"
+        self.layout_moved()

@@ -1,0 +1,176 @@
+"""The Plan panel: the deployment planner (`antspin.planner`) on the scene open in the studio.
+
+*Forecast this layout* simulates the scene in randomised worlds and locates it, colours a
+square on every target's face by its predicted error (green to red, the scale in the
+panel), and lists the targets at risk and the other reference layouts, ranked on the same
+worlds. *Apply the recommended layout* moves the references there. After a gizmo moves an
+antenna or a reference, the layout alone is forecast again in the background, and the map
+follows (a few seconds for a 40-tag scene: a simulation and a location per world).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+
+import numpy as np
+
+from .. import model
+from ..meshes import Mesh, quats_xyzw, tag_rotations
+
+#: Worlds per forecast in the studio: the command line's default (`antspin plan`).
+PLAN_WORLDS = 2
+#: Side of the square drawn on a target's face (m).
+MAP_SQUARE_M = 0.05
+
+
+def error_rgb(err_cm: np.ndarray, top_cm: float) -> np.ndarray:
+    """Green (0) through yellow to red (``top_cm`` and beyond), (n, 3) uint8; grey if unknown."""
+    e = np.asarray(err_cm, dtype=float)
+    x = np.clip(np.nan_to_num(e) / max(top_cm, 1e-9), 0.0, 1.0)[:, None]
+    green, yellow, red = np.array([70, 210, 90]), np.array([250, 220, 60]), np.array([240, 60, 50])
+    rgb = np.where(x < 0.5, green + (yellow - green) * 2 * x, yellow + (red - yellow) * (2 * x - 1))
+    rgb[~np.isfinite(e)] = (120, 120, 120)
+    return rgb.astype(np.uint8)
+
+
+def _square() -> Mesh:
+    """A square in the tag's face plane (local y-z), its normal +x."""
+    h = MAP_SQUARE_M / 2
+    v = np.array([[0, -h, -h], [0, h, -h], [0, h, h], [0, -h, h]], dtype=np.float32)
+    f = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32)
+    return Mesh(v, f, np.tile(np.float32([1, 0, 0]), (4, 1)), np.full((4, 3), 255, np.uint8))
+
+
+def panel_text(p, scale_cm: float) -> str:
+    """The forecast for the panel, in short Markdown: the numbers, the map's scale, the
+    targets most at risk, the layouts ranked."""
+    import math
+
+    cur = p.current
+    risky = sorted((t for t in cur.targets if t.risks), key=lambda t: -t.mean_m if math.isfinite(t.mean_m)
+                   else -math.inf)
+    lines = [f"**Predicted error** {100 * cur.mean_m:.1f} cm mean (± {100 * cur.spread_m:.1f}), "
+             f"{100 * cur.p90_m:.1f} cm p90, over {p.worlds} randomised worlds of `{p.method}`.",
+             f"Map: green 0 cm, red {scale_cm:.0f} cm or more.", ""]
+    if risky:
+        lines.append(f"**At risk** ({len(risky)} of {len(cur.targets)}):")
+        lines += [f"- {t.epc[-4:]}: {t.risks[0]}" for t in risky[:4]]
+        lines.append("")
+    lines += [f"- {r}" for r in cur.risks]
+    if p.alternatives:
+        lines += ["**Layouts** (mean cm, change):", ""]
+        for lay in sorted([cur, *p.alternatives], key=lambda lay: lay.mean_m if math.isfinite(lay.mean_m)
+                          else math.inf)[:6]:
+            change = "" if lay is cur else f" ({100 * (lay.mean_m / cur.mean_m - 1):+.0f} %)"
+            best = " ← recommended" if lay is p.best and lay is not cur else ""
+            name = "**current**" if lay is cur else lay.name
+            lines.append(f"- {name}: {100 * lay.mean_m:.1f}{change}{best}")
+    return "\n".join(lines)
+
+
+class PlanPanel:
+    """Owns ``g_plan_*``, ``plan`` (the last `antspin.planner.Plan`) and its worker."""
+
+    def _build_plan_panel(self, gui) -> None:
+        with gui.add_folder("Plan", expand_by_default=False):
+            self.g_plan_run = gui.add_button("Forecast this layout")
+            self.g_plan_apply = gui.add_button("Apply the recommended layout", disabled=True)
+            self.g_plan_text = gui.add_markdown("Forecast the open scene's accuracy before it is set up: "
+                                                "which targets are at risk, and where the references "
+                                                "should go.")
+        self.plan = None
+        self.plan_scale_cm = 0.0  # the map's red end
+        self._plan_thread: threading.Thread | None = None
+        self._plan_again: bool | None = None  # a forecast asked for while one runs (with alternatives?)
+        self.g_plan_run.on_click(lambda e: self._safely(lambda: self.forecast(alternatives=True, wait=False)))
+        self.g_plan_apply.on_click(lambda e: self._safely(self.apply_plan))
+
+    @property
+    def forecasting(self) -> bool:
+        return self._plan_thread is not None and self._plan_thread.is_alive()
+
+    def forecast(self, alternatives: bool = True, wait: bool = True) -> None:
+        """Forecast the open scene (`antspin.planner.plan`) in a worker; with ``wait``, return
+        when it is drawn. Asked again while one runs, it runs once more after it."""
+        with self.lock:
+            if self.scene is None:
+                raise ValueError("open a scene or a capture to forecast")
+            if self.forecasting:
+                self._plan_again = bool(alternatives or self._plan_again)
+                thread = self._plan_thread
+            else:
+                thread = threading.Thread(target=self._forecast_loop, args=(alternatives,), daemon=True,
+                                          name="studio-plan")
+                self._plan_thread = thread
+                thread.start()
+        if wait:
+            thread.join()
+            while self.forecasting:
+                self._plan_thread.join()
+
+    def _forecast_loop(self, alternatives: bool) -> None:
+        from antspin.planner import plan
+        from antspin.sim import SimParams
+
+        while True:
+            with self.lock:
+                scene, params = self.scene, self.params if self.params is not None else SimParams()
+            self.g_plan_text.content = "forecasting… (simulating and locating the layout)"
+            try:
+                got = plan(scene, params, worlds=PLAN_WORLDS, alternatives=alternatives)
+            except Exception as e:  # noqa: BLE001 - shown to the user
+                self.g_plan_text.content = f"⚠ **{type(e).__name__}**: {e}"
+                got = None
+            with self.lock:
+                if got is not None:
+                    if not alternatives and self.plan is not None:
+                        got.alternatives = []  # the old ones were for the old layout
+                    self.plan = got
+                    self.draw_plan()
+                    note = "" if self.source == "scene" else (
+                        "\n\n*A recorded capture: forecast in the simulator's nominal world family, not "
+                        "the capture's own physics.*")
+                    self.g_plan_text.content = panel_text(got, self.plan_scale_cm) + note
+                    self.g_plan_apply.disabled = got.best is got.current
+                again, self._plan_again = self._plan_again, None
+                if again is None:
+                    self._plan_thread = None
+                    return
+                alternatives = again
+
+    def draw_plan(self) -> None:
+        """``/plan/map``: a square on each target's face, coloured by its predicted error."""
+        self._remove("/plan")
+        p = self.plan
+        if p is None or not p.current.targets:
+            return
+        targets = p.current.targets
+        pos = np.array([t.position_m for t in targets], dtype=float)
+        tags = [self.scene.tag(t.epc) for t in targets]
+        normals = model.tag_normals(self.scene, tags, pos)
+        wxyz = quats_xyzw(tag_rotations(normals))[:, [3, 0, 1, 2]]
+        err = np.array([100 * t.mean_m for t in targets])
+        top = float(np.nanpercentile(err, 95)) if np.isfinite(err).any() else 1.0
+        self.nodes["/plan"] = self.server.scene.add_frame("/plan", show_axes=False)
+        self._batched("/plan/map", _square(), pos + 0.012 * normals, [t.epc for t in targets],
+                      error_rgb(err, top), wxyz=wxyz)
+        self.plan_scale_cm = top
+
+    def apply_plan(self) -> None:
+        """Move the references (and antennas) to the recommended layout, and forecast it."""
+        with self.lock:
+            p = self.plan
+            if p is None or p.best is p.current or p.best.scene is None:
+                raise ValueError("no better layout to apply: forecast first")
+            best = p.best.scene
+            self.scene = dataclasses.replace(self.scene, tags=best.tags, antennas=best.antennas)
+            self.draw_scene()
+            self.g_summary.content = (self._summary_text()
+                                      + f"\n\nlayout *{p.best.name}* applied: press *Re-run*")
+        self.forecast(alternatives=False, wait=False)
+
+    def layout_moved(self) -> None:
+        """A gizmo moved an antenna or a reference: forecast the layout again if one was shown."""
+        if self.plan is not None:
+            self.forecast(alternatives=False, wait=False)
