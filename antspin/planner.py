@@ -105,7 +105,38 @@ class Plan:
 
     @property
     def best(self) -> LayoutPlan:
-        return min([self.current, *self.alternatives], key=lambda lay: lay.mean_m)
+        return min([self.current, *self.alternatives],
+                   key=lambda lay: lay.mean_m if math.isfinite(lay.mean_m) else math.inf)
+
+    def to_json(self) -> dict:
+        """The plan as plain data (metres, dB, degrees), for tools: every layout with its
+        forecast, references, antennas and risks, and each target of the current one."""
+        def num(x):
+            return None if x is None or not math.isfinite(x) else round(float(x), 4)
+
+        def vec(v):
+            return None if v is None else [round(float(c), 4) for c in v]
+
+        def layout(lay: LayoutPlan, targets: bool) -> dict:
+            doc = {"name": lay.name, "description": lay.description, "mean_error_m": num(lay.mean_m),
+                   "p90_error_m": num(lay.p90_m), "standard_error_m": num(lay.spread_m), "risks": lay.risks,
+                   "references": [{"epc": r.epc, "plane": r.plane, "position_m": vec(r.position_m)}
+                                  for r in lay.references],
+                   "antennas": [{"id": a.id, "position_m": vec(a.position_m)} for a in lay.antennas]}
+            if targets:
+                doc["targets"] = [{
+                    "epc": t.epc, "plane": t.plane, "position_m": vec(t.position_m),
+                    "mean_error_m": num(t.mean_m), "p90_error_m": num(t.p90_m), "located": num(t.located),
+                    "bound_m": num(t.bound_m), "risks": t.risks,
+                    "coverage": {sid: {"reads": c.reads, "read_span_deg": num(c.read_span_deg),
+                                       "margin_db": num(c.margin_db)} for sid, c in t.coverage.items()},
+                } for t in lay.targets]
+            return doc
+
+        return {"format": "antspin-plan", "version": 1, "method": self.method, "worlds": self.worlds,
+                "seconds": num(self.seconds), "current": layout(self.current, True),
+                "alternatives": [layout(lay, False) for lay in self.alternatives],
+                "recommended": self.best.name}
 
 
 # ---------------------------------------------------------------------------- coverage

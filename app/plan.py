@@ -1,7 +1,7 @@
 """``antspin plan SCENE``: the deployment planner's summary and heat maps (`antspin.planner`).
 
-    antspin plan paper-2d [--worlds 2] [--seed 0] [--method fused] [--out DIR] [--no-alternatives]
-                          [--antennas]
+    antspin plan paper-2d [--worlds 2] [--seed 0] [--method fused] [--out DIR] [--json FILE]
+                          [--no-alternatives] [--antennas]
 
 Prints the predicted error of the scene's layout, the targets at risk and why, and the
 reference layouts (with ``--antennas`` the antenna placements too) ranked on the same
@@ -179,6 +179,12 @@ def cmd_plan(args: argparse.Namespace) -> int:
     print(summary(p))
     for f in heat_maps(p, args.out, path.stem):
         print(f"heat map: {f}")
+    if args.json:
+        import json
+
+        text = json.dumps(p.to_json(), indent=1, allow_nan=False) + "\n"
+        Path(args.json).write_text(text, encoding="utf-8")
+        print(f"plan written to {args.json}")
     return 0
 
 
@@ -194,6 +200,7 @@ def register(sub) -> None:
     pl.add_argument("--method", default=DEFAULT_METHOD, choices=list(METHODS),
                     help=f"the method to forecast (default: {DEFAULT_METHOD})")
     pl.add_argument("--out", type=Path, default=Path("."), help="folder for the heat maps (default .)")
+    pl.add_argument("--json", metavar="FILE", help="also write the plan as JSON (every layout, every target)")
     pl.add_argument("--no-alternatives", action="store_true", help="forecast the scene's layout only")
     pl.add_argument("--antennas", action="store_true",
                     help="also move the antennas (lower, higher, closer, farther); about twice as long")

@@ -85,9 +85,16 @@ def test_plan_command_prints_the_forecast_and_writes_a_heat_map(tmp_path, capsys
         [t for t in front if t.get("role") != "reference"][:10]
     path = tmp_path / "front.json"
     path.write_text(json.dumps(doc))
-    assert main(["plan", str(path), "--worlds", "1", "--no-alternatives", "--out", str(tmp_path)]) == 0
+    plan_json = tmp_path / "plan.json"
+    assert main(["plan", str(path), "--worlds", "1", "--no-alternatives", "--out", str(tmp_path),
+                 "--json", str(plan_json)]) == 0
     out = capsys.readouterr().out
     assert "Predicted error: mean" in out and "Coverage:" in out
+    doc = json.loads(plan_json.read_text())
+    assert doc["format"] == "antspin-plan" and doc["recommended"] == "current"
+    assert len(doc["current"]["targets"]) == 10 and len(doc["current"]["references"]) == 2
+    first = doc["current"]["targets"][0]
+    assert first["mean_error_m"] > 0 and first["coverage"]["A1"]["reads"] > 0
     png = tmp_path / "plan-front-front.png"
     assert png.exists() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert main(["plan", str(tmp_path / "missing.json")]) == 2
