@@ -264,7 +264,7 @@ def risks(scene: Scene, layout: LayoutPlan) -> None:
     refs = layout.references
     if not refs:
         layout.risks.append("no reference tags: no timing correction, no path loss, no phase "
-                            "calibration")
+                            "calibration (`wang` locates without them: --method wang)")
     alone, level = [], []
     for plane_id in sorted({r.plane for r in refs}, key=str):
         on = [r for r in refs if r.plane == plane_id and r.position_m is not None]
