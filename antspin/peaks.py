@@ -157,25 +157,72 @@ def unwrap_full_turn(t_s: np.ndarray, spin: Spin, rssi_dbm: np.ndarray | None = 
     """
     if not spin.is_full_turn or t_s.size < 2:
         return t_s, 0.0
-    turn = spin.duration_s
-    gaps = np.append(np.diff(t_s), (t_s[0] + turn) - t_s[-1])  # the last one wraps
-    if rssi_dbm is not None:
-        y = rssi_dbm if t_s.size < 5 else running_median5(np.pad(rssi_dbm, 2, mode="edge"))
-        phase = 2 * np.pi * (t_s[y == y.max()] - spin.t_start_s) / turn
-        centre = spin.t_start_s + turn * (np.angle(np.mean(np.exp(1j * phase))) % (2 * np.pi)) / (2 * np.pi)
-        mid = t_s + gaps / 2
-        far = np.abs(wrap_pi(2 * np.pi * (mid - centre) / turn)) > np.pi / 2
-        if not np.any(far & (gaps >= gap_s)):
-            cut = centre + turn / 2 if centre + turn / 2 < spin.t_end_s else centre - turn / 2
-            shifted = np.where(t_s < cut, t_s + turn, t_s)
-            return shifted, (turn if np.any(t_s < cut) else 0.0)
-        gaps = np.where(far, gaps, -np.inf)
-    k = int(np.argmax(gaps))
-    if k == gaps.size - 1:  # the cut falls at the spin's own start/end
-        return t_s, 0.0
-    shifted = t_s.copy()
-    shifted[: k + 1] += turn
-    return shifted, turn
+    if rssi_dbm is None:
+        turn = spin.duration_s
+        gaps = np.append(np.diff(t_s), (t_s[0] + turn) - t_s[-1])  # the last one wraps
+        k = int(np.argmax(gaps))
+        if k == gaps.size - 1:  # the cut falls at the spin's own start/end
+            return t_s, 0.0
+        shifted = t_s.copy()
+        shifted[: k + 1] += turn
+        return shifted, turn
+    return unwrap_full_turns([(t_s, rssi_dbm)], spin, [gap_s])[0]
+
+
+def unwrap_full_turns(tags: list[tuple[np.ndarray, np.ndarray]], spin: Spin, gaps_s: list[float]
+                      ) -> list[tuple[np.ndarray, float]]:
+    """`unwrap_full_turn` of many tags of one spin, given their RSSI: (times, RSSI) and the
+    block gap of each, computed on padded arrays at once."""
+    if not spin.is_full_turn:
+        return [(np.asarray(t, dtype=float), 0.0) for t, _ in tags]
+    out: list[tuple[np.ndarray, float] | None] = [None] * len(tags)
+    rows = []
+    for i, (t, _) in enumerate(tags):
+        if np.asarray(t).size < 2:
+            out[i] = (t, 0.0)
+        else:
+            rows.append(i)
+    if not rows:
+        return out
+    turn, t0 = spin.duration_s, spin.t_start_s
+    n = np.array([tags[i][0].size for i in rows])
+    width = int(n.max())
+    valid = np.arange(width)[None, :] < n[:, None]
+    T = np.zeros((len(rows), width))
+    Y = np.zeros((len(rows), width + 4))  # the RSSI, edge-padded for the 5-point running median
+    for j, i in enumerate(rows):
+        t, r = tags[i]
+        T[j, : t.size] = t
+        Y[j, 2: 2 + r.size], Y[j, :2], Y[j, 2 + r.size:] = r, r[0], r[-1]
+    last = T[np.arange(len(rows)), n - 1]
+    G = np.full(T.shape, -np.inf)
+    G[:, :-1] = np.where(valid[:, 1:], np.diff(T, axis=1), -np.inf)
+    G[np.arange(len(rows)), n - 1] = (T[:, 0] + turn) - last  # the last gap wraps
+    med = np.sort(np.lib.stride_tricks.sliding_window_view(Y, 5, axis=1), axis=2)[:, :width, 2]
+    y = np.where((n >= 5)[:, None], med, Y[:, 2: 2 + width])
+    y = np.where(valid, y, -np.inf)
+    top = valid & (y == y.max(axis=1)[:, None])
+    z = np.sum(np.where(top, np.exp(1j * (2 * np.pi * (T - t0) / turn)), 0), axis=1) / top.sum(axis=1)
+    centre = t0 + turn * (np.angle(z) % (2 * np.pi)) / (2 * np.pi)
+    mid = T + np.where(valid, G, 0.0) / 2
+    far = valid & (np.abs(wrap_pi(2 * np.pi * (mid - centre[:, None]) / turn)) > np.pi / 2)
+    gap = np.array([gaps_s[i] for i in rows])
+    cuttable = np.any(far & (G >= gap[:, None]), axis=1)
+    k = np.argmax(np.where(far, G, -np.inf), axis=1)
+    for j, i in enumerate(rows):
+        t = tags[i][0]
+        if not cuttable[j]:
+            c = centre[j]
+            cut = c + turn / 2 if c + turn / 2 < spin.t_end_s else c - turn / 2
+            before = t < cut
+            out[i] = (np.where(before, t + turn, t), turn if before.any() else 0.0)
+        elif k[j] == n[j] - 1:  # the cut falls at the spin's own start/end
+            out[i] = (t, 0.0)
+        else:
+            shifted = t.copy()
+            shifted[: k[j] + 1] += turn
+            out[i] = (shifted, turn)
+    return out
 
 
 def split_blocks(t_s: np.ndarray, gap_s: float) -> list[np.ndarray]:
@@ -541,11 +588,10 @@ def fit_peaks(tags: list[tuple[np.ndarray, np.ndarray]], spin: Spin, params: Pea
     rate_deg_s = math.degrees(spin.rate_rad_s)
     half_width_s = params.window_deg / rate_deg_s
     out: list[PeakFit | _Lobe] = []
-    for t_s, rssi_dbm in tags:
-        t_s = np.asarray(t_s, dtype=float)
-        rssi_dbm = np.asarray(rssi_dbm, dtype=float)
-        gap_s = block_gap_s(spin, params, t_s, rssi_dbm)
-        t_u, turn = unwrap_full_turn(t_s, spin, rssi_dbm, gap_s)
+    tags = [(np.asarray(t_s, dtype=float), np.asarray(rssi_dbm, dtype=float)) for t_s, rssi_dbm in tags]
+    gaps = [block_gap_s(spin, params, t_s, rssi_dbm) for t_s, rssi_dbm in tags]
+    unwrapped = unwrap_full_turns(tags, spin, gaps)
+    for (t_s, rssi_dbm), gap_s, (t_u, turn) in zip(tags, gaps, unwrapped, strict=True):
         if t_s.size < params.min_reads:
             empty = np.zeros(t_s.size, dtype=bool)
             out.append(PeakFit(None, None, None, 0.0, (math.nan, math.nan), t_u, rssi_dbm, empty, empty,

@@ -47,3 +47,45 @@ def test_every_method_gives_the_estimates_recorded_before_the_speedups(sample):
                 assert _close(e.bearing_rad, bearing, tol), f"{where} {sid} bearing"
                 assert _close(e.distance_m, distance, tol), f"{where} {sid} distance"
                 assert _close(e.peak_t_s, peak_t, tol), f"{where} {sid} peak time"
+
+
+def _unwrap_one_tag(t, spin, rssi, gap_s):
+    """`unwrap_full_turn` as it was written before it was batched, one tag at a time: the oracle."""
+    from antspin.peaks import running_median5
+    from antspin.rotation import wrap_pi
+
+    turn = spin.duration_s
+    gaps = np.append(np.diff(t), (t[0] + turn) - t[-1])
+    y = rssi if t.size < 5 else running_median5(np.pad(rssi, 2, mode="edge"))
+    phase = 2 * np.pi * (t[y == y.max()] - spin.t_start_s) / turn
+    centre = spin.t_start_s + turn * (np.angle(np.mean(np.exp(1j * phase))) % (2 * np.pi)) / (2 * np.pi)
+    far = np.abs(wrap_pi(2 * np.pi * (t + gaps / 2 - centre) / turn)) > np.pi / 2
+    if not np.any(far & (gaps >= gap_s)):
+        cut = centre + turn / 2 if centre + turn / 2 < spin.t_end_s else centre - turn / 2
+        return np.where(t < cut, t + turn, t), (turn if np.any(t < cut) else 0.0)
+    k = int(np.argmax(np.where(far, gaps, -np.inf)))
+    if k == gaps.size - 1:
+        return t, 0.0
+    shifted = t.copy()
+    shifted[: k + 1] += turn
+    return shifted, turn
+
+
+def test_the_batched_unwrap_cuts_every_tag_where_one_at_a_time_did():
+    from antspin.peaks import unwrap_full_turns
+    from antspin.scene import Spin
+
+    rng = np.random.default_rng(11)
+    spin = Spin("S", "A", 1.0, 121.0, 0.0, 2 * np.pi)
+    cases = []
+    for _ in range(2000):
+        n = int(rng.integers(2, 60))
+        centre, width = rng.uniform(1, 121), rng.uniform(2, 120)  # lobes across the start, read all round
+        t = np.sort((centre + rng.uniform(-width / 2, width / 2, n) - 1) % 120 + 1)
+        rssi = np.round(-60 + 10 * np.cos((t - centre) / 120 * 2 * np.pi) + rng.normal(0, 1, n),
+                        int(rng.integers(0, 2)))  # whole dB: ties at the top
+        cases.append((t, rssi, float(rng.choice([0.5, 2.0, 5.0, np.inf]))))
+    got = unwrap_full_turns([(t, r) for t, r, _ in cases], spin, [g for *_, g in cases])
+    for (t, r, g), (t_u, turn) in zip(cases, got, strict=True):
+        want_t, want_turn = _unwrap_one_tag(t, spin, r, g)
+        assert turn == want_turn and np.array_equal(t_u, want_t)
