@@ -169,12 +169,36 @@ def unwrap_full_turn(t_s: np.ndarray, spin: Spin, rssi_dbm: np.ndarray | None = 
     return unwrap_full_turns([(t_s, rssi_dbm)], spin, [gap_s])[0]
 
 
+#: Padded elements (tags x reads) per batch of `unwrap_full_turns`: its temporaries (the
+#: running median's windows, the phases) stay near 60 MB however large the capture.
+_UNWRAP_BATCH_ELEMENTS = 1_000_000
+
+
 def unwrap_full_turns(tags: list[tuple[np.ndarray, np.ndarray]], spin: Spin, gaps_s: list[float]
                       ) -> list[tuple[np.ndarray, float]]:
     """`unwrap_full_turn` of many tags of one spin, given their RSSI: (times, RSSI) and the
-    block gap of each, computed on padded arrays at once."""
+    block gap of each, computed on padded arrays, in batches of similar length."""
     if not spin.is_full_turn:
         return [(np.asarray(t, dtype=float), 0.0) for t, _ in tags]
+    order = sorted(range(len(tags)), key=lambda i: np.asarray(tags[i][0]).size)
+    out: list[tuple[np.ndarray, float] | None] = [None] * len(tags)
+    start = 0
+    while start < len(order):
+        stop = start + 1
+        while stop < len(order) and (stop - start + 1) * np.asarray(tags[order[stop]][0]).size \
+                <= _UNWRAP_BATCH_ELEMENTS:
+            stop += 1
+        batch = order[start:stop]
+        for i, got in zip(batch, _unwrap_batch([tags[i] for i in batch], spin, [gaps_s[i] for i in batch]),
+                          strict=True):
+            out[i] = got
+        start = stop
+    return out
+
+
+def _unwrap_batch(tags: list[tuple[np.ndarray, np.ndarray]], spin: Spin, gaps_s: list[float]
+                  ) -> list[tuple[np.ndarray, float]]:
+    """`unwrap_full_turns` of one batch, all at once."""
     out: list[tuple[np.ndarray, float] | None] = [None] * len(tags)
     rows = []
     for i, (t, _) in enumerate(tags):
