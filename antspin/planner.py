@@ -268,18 +268,22 @@ def risks(scene: Scene, layout: LayoutPlan) -> None:
     alone, level = [], []
     for plane_id in sorted({r.plane for r in refs}, key=str):
         on = [r for r in refs if r.plane == plane_id and r.position_m is not None]
-        where = f"on plane {plane_id}" if plane_id else "off the planes"
         if len(on) == 1:
-            alone.append(where)
+            alone.append(plane_id)
         elif len(on) >= 2 and np.ptp([r.position_m[2] for r in on]) < SAME_HEIGHT_M:
-            level.append(where)
+            level.append(plane_id)
+
+    def where(planes: list) -> str:
+        named = [p for p in planes if p is not None]
+        words = [("on plane " if len(named) == 1 else "on planes ") + ", ".join(named)] if named else []
+        return " and ".join(words + (["off the planes"] if None in planes else []))
+
     if alone:
-        layout.risks.append(f"one reference {', '.join(alone)}: the timing is corrected by its offset "
-                            "alone")
+        layout.risks.append(f"one reference {where(alone)}: the timing is corrected by its offset alone")
     if level:
-        layout.risks.append(f"the references {', '.join(level)} are at one height: an RSSI path loss "
-                            "fitted to them cannot tell the elevation pattern from range (`paper`, Shen "
-                            "§6.4); phase ranging does not need them apart")
+        layout.risks.append(f"the references {where(level)} are at one height: an RSSI path loss fitted to "
+                            "them cannot tell the elevation pattern from range (`paper`, Shen §6.4); phase "
+                            "ranging does not need them apart")
 
 
 # ---------------------------------------------------------------------------- layouts
