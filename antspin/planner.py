@@ -89,6 +89,7 @@ class LayoutPlan:
     mean_m: float
     p90_m: float
     spread_m: float  # standard error of the mean over the worlds: the forecast's own noise
+    located: float = 1.0  # the share of (target, world) pairs located
     risks: list[str] = field(default_factory=list)
     antennas: list = field(default_factory=list)  # the layout's antennas (`antspin.scene.Antenna`)
     scene: Scene | None = None  # the layout itself
@@ -105,8 +106,7 @@ class Plan:
 
     @property
     def best(self) -> LayoutPlan:
-        return min([self.current, *self.alternatives],
-                   key=lambda lay: lay.mean_m if math.isfinite(lay.mean_m) else math.inf)
+        return min([self.current, *self.alternatives], key=rank)
 
     def to_json(self) -> dict:
         """The plan as plain data (metres, dB, degrees), for tools: every layout with its
@@ -174,7 +174,7 @@ def coverage(scene: Scene, params, capture, seed: int = 0) -> dict[str, dict[str
                 n = int(t.size)
                 if n:
                     deg = np.degrees(np.asarray(rot.progress_rad(t), dtype=float))
-                    span = float(np.unique(np.floor(deg)).size)  # one-degree bins read
+                    span = float(np.unique(np.floor(np.mod(deg, 360.0))).size)  # one-degree bins read
             out.setdefault(tag.epc, {})[spin.id] = Coverage(n, span, margin)
     return out
 
@@ -194,15 +194,16 @@ def evaluate(scene: Scene, params, worlds: int = 2, seed: int = 0, method: str =
     from .sim.bound import rms_bound_m
     from .sim.family import draw_world
 
+    placed = [t for t in scene.targets if t.position_m is not None]  # a recorded capture may not say
     if like is None:
         nominal_capture = simulate(scene, params, seed=seed)
         cov = coverage(scene, params, nominal_capture, seed)
         bounds = {t.epc: rms_bound_m(nominal_capture, params, nominal_capture.scene.tag(t.epc))
-                  for t in scene.targets}
+                  for t in placed}
     else:
         cov = {t.epc: t.coverage for t in like.targets}
         bounds = {t.epc: t.bound_m for t in like.targets}
-    errors: dict[str, list[float]] = {t.epc: [] for t in scene.targets}
+    errors: dict[str, list[float]] = {t.epc: [] for t in placed}
     world_means = []
     for k in range(worlds):
         world = draw_world(params, seed + k, scene).params  # the same worlds for every layout
@@ -214,18 +215,20 @@ def evaluate(scene: Scene, params, worlds: int = 2, seed: int = 0, method: str =
         if got:
             world_means.append(float(np.mean(got)))
     targets = []
-    for tag in scene.targets:
+    for tag in placed:
         e = np.array(errors[tag.epc])
         targets.append(TargetPlan(tag.epc, tag.position_m, tag.plane,
                                   float(e.mean()) if e.size else math.nan,
                                   float(np.percentile(e, 90)) if e.size else math.nan,
                                   e.size / max(worlds, 1), bounds.get(tag.epc), cov.get(tag.epc, {})))
     all_e = np.array([e for v in errors.values() for e in v])
+    located = all_e.size / max(len(placed) * worlds, 1)
     layout = LayoutPlan(name, description, list(scene.references), targets,
                         float(all_e.mean()) if all_e.size else math.nan,
                         float(np.percentile(all_e, 90)) if all_e.size else math.nan,
                         float(np.std(world_means, ddof=1) / math.sqrt(len(world_means)))
-                        if len(world_means) > 1 else math.nan, antennas=list(scene.antennas), scene=scene)
+                        if len(world_means) > 1 else math.nan, located=located, antennas=list(scene.antennas),
+                        scene=scene)
     risks(scene, layout)
     return layout
 
@@ -322,7 +325,9 @@ def _face_extent(scene: Scene, plane_id: str):
     u, v = pts @ along, pts @ up
     columns = np.unique(np.round(u, 3))
     pitch = float(np.median(np.diff(columns))) if columns.size > 1 else 0.1
-    return (u.min() - pitch, u.max() + pitch, v.min(), v.max()), base, along, up
+    rows = np.unique(np.round(v, 3))
+    rise = float(np.median(np.diff(rows))) if rows.size > 1 else pitch  # one row: as high as it is wide
+    return (u.min() - pitch, u.max() + pitch, v.min() - rise / 2, v.max() + rise / 2), base, along, up
 
 
 def reference_layouts(scene: Scene) -> list[tuple[str, str, Scene]]:
@@ -335,10 +340,11 @@ def reference_layouts(scene: Scene) -> list[tuple[str, str, Scene]]:
     planes = sorted({r.plane for r in scene.references if r.plane is not None})
     loose = [r for r in scene.references if r.plane is None]
     corners: dict[str | None, dict[str, np.ndarray]] = {}
-    for pid in planes:
+    for pid in list(planes):
         extent = _face_extent(scene, pid)
-        if extent is None:
-            return []
+        if extent is None:  # too few targets to say where the face is: its references stay
+            planes.remove(pid)
+            continue
         (lo_u, hi_u, lo_v, hi_v), base, along, up = extent
         at = {"bl": (lo_u, lo_v), "br": (hi_u, lo_v), "tl": (lo_u, hi_v), "tr": (hi_u, hi_v)}
         corners[pid] = {key: base + cu * along + cv * up for key, (cu, cv) in at.items()}
@@ -364,7 +370,7 @@ def reference_layouts(scene: Scene) -> list[tuple[str, str, Scene]]:
         return []
     out = []
     for name, what, keys in kinds:
-        moved, extra, gone = {}, [], set()
+        moved, extra, gone, taken = {}, [], set(), {t.epc for t in scene.tags}
         for pid in groups:
             own = [r for r in scene.references if r.plane == pid]
             for i, key in enumerate(keys):
@@ -372,7 +378,7 @@ def reference_layouts(scene: Scene) -> list[tuple[str, str, Scene]]:
                 if i < len(own):
                     moved[own[i].epc] = at
                 else:
-                    extra.append(Tag(_new_epc(own[0].epc, i, scene), "reference", at, pid))
+                    extra.append(Tag(_new_epc(own[0].epc, i, taken), "reference", at, pid))
             gone |= {r.epc for r in own[len(keys):]}
         # in the scene's own order: the simulator draws each tag's gain in turn, so the
         # targets keep theirs and the layouts differ only where the references are
@@ -410,8 +416,11 @@ def antenna_layouts(scene: Scene, step_m: float = ANTENNA_STEP_M) -> list[tuple[
     if not len(pts) or not scene.antennas:
         return []
     towards = {}
-    for a in scene.antennas:
-        d = pts[:, :2].mean(axis=0) - a.position_m[:2]
+    ants = np.array([a.position_m for a in scene.antennas])
+    nearest = np.argmin(np.linalg.norm(pts[:, None, :2] - ants[None, :, :2], axis=2), axis=1)
+    for k, a in enumerate(scene.antennas):
+        own = pts[nearest == k] if np.any(nearest == k) else pts  # the targets nearest to it
+        d = own[:, :2].mean(axis=0) - a.position_m[:2]
         towards[a.id] = np.r_[d / np.linalg.norm(d), 0.0] if np.linalg.norm(d) > 0.3 else None
 
     def moved(name: str, what: str, offset) -> tuple[str, str, Scene] | None:
@@ -436,17 +445,23 @@ def antenna_layouts(scene: Scene, step_m: float = ANTENNA_STEP_M) -> list[tuple[
     return [o for o in out if o is not None]
 
 
-def _new_epc(like: str, i: int, scene: Scene) -> str:
-    """An EPC no tag of ``scene`` has, in the style of ``like`` (same length, hex)."""
-    taken = {t.epc for t in scene.tags}
-    n = int(like, 16) if all(c in "0123456789abcdefABCDEF" for c in like) else 0
+def _new_epc(like: str, i: int, taken: set[str]) -> str:
+    """An EPC not in ``taken`` (which it joins), in the style of ``like`` (same length, hex)."""
+    n = int(like, 16) if like and all(c in "0123456789abcdefABCDEF" for c in like) else 0
     width = len(like)
     k = 1
     while True:
         epc = f"{(n + 0xF00 + i * 0x10 + k) % (16 ** width):0{width}X}"
         if epc not in taken:
+            taken.add(epc)
             return epc
         k += 1
+
+
+def rank(layout: LayoutPlan) -> tuple[float, float]:
+    """How layouts are ranked: first by the share of targets located (a layout that loses
+    the hard ones must not look better for it), then by the mean error."""
+    return (-round(layout.located, 3), layout.mean_m if math.isfinite(layout.mean_m) else math.inf)
 
 
 def plan(scene: Scene, params, worlds: int = 2, seed: int = 0, method: str = "fused",
@@ -463,7 +478,7 @@ def plan(scene: Scene, params, worlds: int = 2, seed: int = 0, method: str = "fu
     if antennas:
         for name, what, other in antenna_layouts(scene):
             alts.append(evaluate(other, params, worlds, seed, method, name, what))
-    alts.sort(key=lambda lay: lay.mean_m if math.isfinite(lay.mean_m) else math.inf)
+    alts.sort(key=rank)
     return Plan(scene, method, worlds, current, alts, time.perf_counter() - t0)
 
 

@@ -22,14 +22,22 @@ def _cm(x: float | None) -> str:
     return "–" if x is None or not math.isfinite(x) else f"{100 * x:.1f}"
 
 
+def _change(x: float, ref: float) -> str:
+    """``x`` against ``ref`` in percent, or a dash when either is not a number."""
+    if not (math.isfinite(x) and math.isfinite(ref)) or ref <= 0:
+        return "–"
+    return f"{100 * (x / ref - 1):+.0f} %"
+
+
 def summary(p) -> str:
     """The plan as text: forecast, coverage, risks, layouts."""
+    from antspin.planner import rank
     from app.viewer.model import tag_names
 
     cur, names = p.current, tag_names(p.scene)
     bounds = [t.bound_m for t in cur.targets if t.bound_m is not None]
     rms_bound = math.sqrt(sum(b * b for b in bounds) / len(bounds)) if bounds else None
-    margins = [c.margin_db for t in cur.targets for c in t.coverage.values()]
+    margins = [c.margin_db for t in cur.targets for c in t.coverage.values() if math.isfinite(c.margin_db)]
     spans = [c.read_span_deg for t in cur.targets for c in t.coverage.values() if c.reads]
     powered = sum(1 for t in cur.targets if t.coverage and all(c.reads and c.margin_db >= 0
                                                               for c in t.coverage.values()))
@@ -54,11 +62,11 @@ def summary(p) -> str:
         lines.append(f"Layout: {r}")
     if p.alternatives:
         lines.append("Other layouts, on the same worlds (mean / p90 cm, change of the mean):")
-        for lay in sorted([cur, *p.alternatives], key=lambda lay: lay.mean_m if math.isfinite(lay.mean_m)
-                          else math.inf):
-            change = (lay.mean_m - cur.mean_m) / cur.mean_m if cur.mean_m and math.isfinite(lay.mean_m) else 0
+        for lay in sorted([cur, *p.alternatives], key=rank):
             mark = "  <- best" if lay is p.best else ""
-            tail = "" if lay is cur else f"  {100 * change:+.0f} %"
+            tail = "" if lay is cur else f"  {_change(lay.mean_m, cur.mean_m)}"
+            if lay.located < 1:
+                tail += f"  (located {100 * lay.located:.0f} %)"
             lines.append(f"  {lay.name:18s} {_cm(lay.mean_m):>6s} / {_cm(lay.p90_m):>6s}{tail}  "
                          f"({lay.description}){mark}")
             for r in lay.risks if lay is not cur else []:
@@ -67,7 +75,10 @@ def summary(p) -> str:
         if best is not cur:
             lines.append(f"Recommended: {best.name} ({best.description}):")
             lines += [f"  {line}" for line in _moves(p.scene, best)]
-        if best is not cur and math.isfinite(cur.spread_m) and cur.mean_m - best.mean_m < 2 * cur.spread_m:
+        if best is not cur and not math.isfinite(cur.spread_m):
+            lines.append("One world: the forecast's own noise is unknown; run with --worlds 2 or more before "
+                         "moving tags.")
+        elif best is not cur and cur.mean_m - best.mean_m < 2 * cur.spread_m:
             lines.append(f"The best layout's gain ({_cm(cur.mean_m - best.mean_m)} cm) is within twice the "
                          f"forecast's noise ({_cm(cur.spread_m)} cm): run with more --worlds before moving "
                          "tags.")
@@ -85,7 +96,8 @@ def _moves(scene, layout) -> list[str]:
     for r in layout.references:
         old = before.get(r.epc)
         if old is None:
-            out.append(f"add reference {r.epc} at {cm(r.position_m)} on plane {r.plane}")
+            out.append(f"add reference {r.epc} at {cm(r.position_m)}"
+                       + (f" on plane {r.plane}" if r.plane else ""))
         elif not (old.position_m == r.position_m).all():
             out.append(f"reference {r.epc}: {cm(old.position_m)} -> {cm(r.position_m)}")
     kept = {r.epc for r in layout.references}
@@ -146,7 +158,7 @@ def heat_maps(p, out: Path, stem: str) -> list[Path]:
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_title(f"{stem}, {title}: predicted mean error of `{p.method}` over {p.worlds} randomised "
                      f"world{'s' if p.worlds != 1 else ''}", fontsize=9)
-        if pid is not None:
+        if pid is not None and p.scene.shelves:
             face = _face_extent(p.scene, pid)
             if face is not None:
                 (u0, u1, v0, v1), *_ = face

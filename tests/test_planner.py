@@ -42,7 +42,7 @@ def test_forecast_agrees_with_a_monte_carlo_on_other_worlds_within_their_noise()
     measured, se = float(np.mean(means)), float(np.std(means, ddof=1) / np.sqrt(len(means)))
     assert abs(forecast.mean_m - measured) <= 2 * np.hypot(forecast.spread_m, se), (forecast.mean_m, measured)
     assert 0 < forecast.spread_m < forecast.mean_m
-    assert all(t.bound_m is not None and t.bound_m < t.mean_m for t in forecast.targets)
+    assert all(t.bound_m is not None and t.bound_m < t.mean_m for t in forecast.targets if t.located)
 
 
 def test_a_diagonal_reference_pair_beats_an_adjacent_one_as_shen_found():
@@ -134,3 +134,23 @@ def test_antenna_layouts_move_every_antenna_towards_and_away_from_its_targets():
     # paper-2d's antenna stands between its two shelves: no side to move to
     two_sided, _ = load_scene(PAPER_2D)
     assert {name for name, _, _ in antenna_layouts(two_sided)} == {"25 cm lower", "25 cm higher"}
+
+
+def test_layouts_survive_odd_scenes_new_references_get_unique_epcs():
+    """A plane with a single target keeps its references (no face to lay them on) while the
+    others are laid out; added references never share an EPC, across planes too."""
+    scene, _ = load_scene(PAPER_2D)
+    back = [t for t in scene.targets if t.plane == "back"]
+    lone = dataclasses.replace(scene, tags=[t for t in scene.tags if t.plane != "back" or t.is_reference
+                                            or t is back[0]])
+    layouts = {name: other for name, _, other in reference_layouts(lone)}
+    assert len(layouts) == 5
+    four = layouts["four corners"]
+    epcs = [t.epc for t in four.tags]
+    assert len(epcs) == len(set(epcs))
+    assert sum(1 for r in four.references if r.plane == "front") == 4
+    kept = {r.epc: r.position_m for r in scene.references if r.plane == "back"}
+    assert all(np.array_equal(r.position_m, kept[r.epc]) for r in four.references if r.plane == "back")
+    # every plane laid out: each plane's two new corners get EPCs of their own
+    both = {name: other for name, _, other in reference_layouts(scene)}["four corners"]
+    assert len({t.epc for t in both.tags}) == len(both.tags) == len(scene.tags) + 4

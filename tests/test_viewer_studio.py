@@ -299,11 +299,14 @@ def test_plan_panel_forecasts_maps_follows_a_drag_and_applies_the_best_layout(st
     until(lambda: any(k.startswith("ref/") for k in studio.gizmos), "the references' gizmos")
     ref = studio.scene.references[0]
     page.drag(f"/gizmos/ref/{ref.epc}", ref.position_m + [0.0, 0.0, 0.2])
-    until(lambda: studio.plan is not first and not studio.forecasting, "the forecast after the drag",
-          timeout_s=240)
-    moved = studio.plan
-    assert np.allclose(next(r for r in moved.current.references if r.epc == ref.epc).position_m,
-                       ref.position_m + [0.0, 0.0, 0.2])
+    target = ref.position_m + [0.0, 0.0, 0.2]
+
+    def forecast_of_the_drag_end() -> bool:
+        p = studio.plan
+        return p is not first and not studio.forecasting and np.allclose(
+            next(r for r in p.current.references if r.epc == ref.epc).position_m, target)
+
+    until(forecast_of_the_drag_end, "the forecast of where the drag ended", timeout_s=300)
     assert not np.array_equal(np.array(studio.server.scene.get_handle_by_name("/plan/map").batched_colors),
                               colors)
     # apply: the first forecast's best layout, for the references

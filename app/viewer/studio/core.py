@@ -134,6 +134,7 @@ class Studio(DataPanel, MethodPanel, LayersPanel, EditPanel, PlanPanel, TagPanel
         with self.lock:
             self.selected, self.stopped, self.estimates = None, False, None
             self.plan = None  # a forecast of what was open before
+            self.plan_generation += 1  # and one still running for it is dropped
             self.g_plan_apply.disabled = True
             for prefix in ("/reads", "/selection", "/rays", "/errors", "/tags", "/plan"):
                 self._remove(prefix)

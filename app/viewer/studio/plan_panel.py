@@ -47,11 +47,18 @@ def panel_text(p, scale_cm: float) -> str:
     targets most at risk, the layouts ranked."""
     import math
 
+    from antspin.planner import rank
+
+    from ...plan import _change
+
     cur = p.current
     risky = sorted((t for t in cur.targets if t.risks), key=lambda t: -t.mean_m if math.isfinite(t.mean_m)
                    else -math.inf)
-    lines = [f"**Predicted error** {100 * cur.mean_m:.1f} cm mean (± {100 * cur.spread_m:.1f}), "
-             f"{100 * cur.p90_m:.1f} cm p90, over {p.worlds} randomised worlds of `{p.method}`.",
+    def cm(x: float) -> str:
+        return f"{100 * x:.1f}" if math.isfinite(x) else "–"
+
+    lines = [f"**Predicted error** {cm(cur.mean_m)} cm mean (± {cm(cur.spread_m)}), "
+             f"{cm(cur.p90_m)} cm p90, over {p.worlds} randomised worlds of `{p.method}`.",
              f"Map: green 0 cm, red {scale_cm:.0f} cm or more.", ""]
     if risky:
         lines.append(f"**At risk** ({len(risky)} of {len(cur.targets)}):")
@@ -60,12 +67,11 @@ def panel_text(p, scale_cm: float) -> str:
     lines += [f"- {r}" for r in cur.risks]
     if p.alternatives:
         lines += ["**Layouts** (mean cm, change):", ""]
-        for lay in sorted([cur, *p.alternatives], key=lambda lay: lay.mean_m if math.isfinite(lay.mean_m)
-                          else math.inf)[:6]:
-            change = "" if lay is cur else f" ({100 * (lay.mean_m / cur.mean_m - 1):+.0f} %)"
+        for lay in sorted([cur, *p.alternatives], key=rank)[:6]:
+            change = "" if lay is cur else f" ({_change(lay.mean_m, cur.mean_m)})"
             best = " ← recommended" if lay is p.best and lay is not cur else ""
             name = "**current**" if lay is cur else lay.name
-            lines.append(f"- {name}: {100 * lay.mean_m:.1f}{change}{best}")
+            lines.append(f"- {name}: {cm(lay.mean_m)}{change}{best}")
     return "\n".join(lines)
 
 
@@ -81,6 +87,7 @@ class PlanPanel:
                                                 "should go.")
         self.plan = None
         self.plan_scale_cm = 0.0  # the map's red end
+        self.plan_generation = 0  # bumped when something else is opened: a forecast running then is dropped
         self._plan_thread: threading.Thread | None = None
         self._plan_again: bool | None = None  # a forecast asked for while one runs (with alternatives?)
         self.g_plan_run.on_click(lambda e: self._safely(lambda: self.forecast(alternatives=True, wait=False)))
@@ -105,9 +112,9 @@ class PlanPanel:
                 self._plan_thread = thread
                 thread.start()
         if wait:
-            thread.join()
-            while self.forecasting:
-                self._plan_thread.join()
+            while thread is not None:
+                thread.join()
+                thread = self._plan_thread
 
     def _forecast_loop(self, alternatives: bool) -> None:
         from antspin.planner import plan
@@ -115,24 +122,23 @@ class PlanPanel:
 
         while True:
             with self.lock:
-                scene, params = self.scene, self.params if self.params is not None else SimParams()
+                scene, generation = self.scene, self.plan_generation
+                params = self.params if self.params is not None else SimParams()
             self.g_plan_text.content = "forecasting… (simulating and locating the layout)"
             try:
                 got = plan(scene, params, worlds=PLAN_WORLDS, alternatives=alternatives)
+                with self.lock:
+                    if generation == self.plan_generation:  # still what is open
+                        self.plan = got
+                        self.draw_plan()
+                        note = "" if self.source == "scene" else (
+                            "\n\n*A recorded capture: forecast in the simulator's nominal world family, not "
+                            "the capture's own physics; Apply is for scenes.*")
+                        self.g_plan_text.content = panel_text(got, self.plan_scale_cm) + note
+                        self.g_plan_apply.disabled = got.best is got.current or self.source != "scene"
             except Exception as e:  # noqa: BLE001 - shown to the user
                 self.g_plan_text.content = f"⚠ **{type(e).__name__}**: {e}"
-                got = None
             with self.lock:
-                if got is not None:
-                    if not alternatives and self.plan is not None:
-                        got.alternatives = []  # the old ones were for the old layout
-                    self.plan = got
-                    self.draw_plan()
-                    note = "" if self.source == "scene" else (
-                        "\n\n*A recorded capture: forecast in the simulator's nominal world family, not "
-                        "the capture's own physics.*")
-                    self.g_plan_text.content = panel_text(got, self.plan_scale_cm) + note
-                    self.g_plan_apply.disabled = got.best is got.current
                 again, self._plan_again = self._plan_again, None
                 if again is None:
                     self._plan_thread = None
@@ -163,6 +169,9 @@ class PlanPanel:
             p = self.plan
             if p is None or p.best is p.current or p.best.scene is None:
                 raise ValueError("no better layout to apply: forecast first")
+            if self.source != "scene":
+                raise ValueError("Apply moves a scene's references; a recorded capture's were read where "
+                                 "they were")
             best = p.best.scene
             self.scene = dataclasses.replace(self.scene, tags=best.tags, antennas=best.antennas)
             self.draw_scene()
