@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import time
 from pathlib import Path
 
 from antspin.methods import DEFAULT_METHOD
@@ -206,13 +205,14 @@ def _view(args: argparse.Namespace) -> int:
         rec.flush()
         print(where, flush=True)
         if server is not None:
-            try:
-                while server.alive():
-                    time.sleep(0.5)
-            except KeyboardInterrupt:  # the way to end --serve: not an error
-                pass
+            with sinks.stop_on_signals() as stop:  # Ctrl-C: the way to end --serve, not an error
+                while server.alive() and not stop.is_set():
+                    stop.wait(0.5)
+                sinks.close(rec, server)  # flush and disconnect, then stop the server
+                server = rec = None
     finally:
-        sinks.close(rec, server)  # flush and disconnect, then stop the server
+        if rec is not None:
+            sinks.close(rec, server)
     return 0
 
 

@@ -287,6 +287,28 @@ def interrupt_on_sigterm() -> Callable[[], None]:
 
 
 @contextlib.contextmanager
+def stop_on_signals() -> Iterator[threading.Event]:
+    """For the ``with`` block, Ctrl-C, SIGTERM and SIGHUP set the event it yields instead of
+    raising: a server waiting for one of them, and the cleanup after it, are not cut short
+    by a second signal, or by the group's Ctrl-C arriving after the child it also stopped
+    (`KeyboardInterrupt` mid-cleanup ended the process with status 130). Signals someone
+    set to be ignored stay ignored. Outside the main thread, an event nothing sets."""
+    stop = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+    previous = {}
+    for sig in (signal.SIGINT, *_GRACEFUL):
+        if signal.getsignal(sig) is not signal.SIG_IGN:
+            previous[sig] = signal.signal(sig, lambda *_: stop.set())
+    try:
+        yield stop
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+@contextlib.contextmanager
 def interrupt_on_signals() -> Iterator[None]:
     """`interrupt_on_sigterm` for the duration of a ``with`` block."""
     restore = interrupt_on_sigterm()
