@@ -89,9 +89,8 @@ def cmd_locate(args: argparse.Namespace) -> int:
     for w in capture.warnings:
         print(f"warning: {w}", file=sys.stderr)
     est = get_method(args.method).locate(capture)
-    doc = est.to_json()
     if args.json == "-":
-        json.dump(doc, sys.stdout, indent=1, allow_nan=False)
+        json.dump(est.to_json(), sys.stdout, indent=1, allow_nan=False)
         sys.stdout.write("\n")
     else:
         print(f"{capture.path}: {len(capture.reads)} reads, {len(capture.scene.spins)} spin(s), "
