@@ -3,6 +3,7 @@ handed to the browser."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from ..folders import AccessError
@@ -91,6 +92,9 @@ class ExportPanel:
 
     def _write(self, path: Path, fmt: str) -> None:
         text = self._text(fmt)  # an unknown format is refused before anything is written
-        # as Estimates.write_csv / write_json write them (the CSV's own CR-LF rows kept)
-        with open(path, "w", newline="" if fmt == "csv" else None, encoding="utf-8") as fh:
+        # as Estimates.write_csv / write_json write them (the CSV's own CR-LF rows kept), to a
+        # file beside it that then replaces it: whoever reads the file never sees half of it
+        part = path.with_name(f".{path.name}.part")
+        with open(part, "w", newline="" if fmt == "csv" else None, encoding="utf-8") as fh:
             fh.write(text)
+        os.replace(part, path)
