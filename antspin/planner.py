@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .plausibility import shelf_corners
 from .scene import Scene, Tag
 
 #: A target whose forward margin is below this is "weak": slow fading from people moving
@@ -312,11 +313,7 @@ def _face_extent(scene: Scene, plane_id: str):
     if len(pts) < 2:
         return None
     for shelf in scene.shelves:
-        c, sn = math.cos(shelf.yaw_rad), math.sin(shelf.yaw_rad)
-        box = np.array([shelf.center_m + np.array([c * dx - sn * dy, sn * dx + c * dy, dz])
-                        for dx in (-0.5 * shelf.size_m[0], 0.5 * shelf.size_m[0])
-                        for dy in (-0.5 * shelf.size_m[1], 0.5 * shelf.size_m[1])
-                        for dz in (-0.5 * shelf.size_m[2], 0.5 * shelf.size_m[2])])
+        box = shelf_corners(shelf)
         on = np.abs((box - plane.point_m) @ n) < 0.02  # the shelf's corners that lie on the plane
         if on.sum() == 4:
             u, v = box[on] @ along, box[on] @ up

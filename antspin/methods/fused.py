@@ -56,6 +56,7 @@ from ..phase_ranging import (
     carrier_phases,
     phase_ranges,
 )
+from ..plausibility import shelf_corners
 from ..robust import excess_sd
 from ..rotation import wrap_pi
 from ..scene import Antenna, Plane, Scene, Tag
@@ -161,15 +162,7 @@ def volume_bounds(scene: Scene, margin_m: float = 0.15) -> tuple[np.ndarray, np.
     cut to the room; the room alone without shelves; None without either."""
     lo = hi = None
     if scene.shelves:
-        corners = []
-        for s in scene.shelves:
-            c, y = math.cos(s.yaw_rad), math.sin(s.yaw_rad)
-            for sx in (-0.5, 0.5):
-                for sy in (-0.5, 0.5):
-                    for sz in (-0.5, 0.5):
-                        dx, dy, dz = sx * s.size_m[0], sy * s.size_m[1], sz * s.size_m[2]
-                        corners.append(s.center_m + np.array([c * dx - y * dy, y * dx + c * dy, dz]))
-        corners = np.array(corners)
+        corners = np.concatenate([shelf_corners(s) for s in scene.shelves])
         lo, hi = corners.min(axis=0) - margin_m, corners.max(axis=0) + margin_m
     if scene.room is not None:
         rlo, rhi = np.asarray(scene.room.min_m, float), np.asarray(scene.room.max_m, float)
