@@ -85,15 +85,21 @@ class LayoutPlan:
 
     name: str
     description: str
-    references: list[Tag]
+    scene: Scene  # the layout itself
     targets: list[TargetPlan]
     mean_m: float
     p90_m: float
     spread_m: float  # standard error of the mean over the worlds: the forecast's own noise
     located: float = 1.0  # the share of (target, world) pairs located
     risks: list[str] = field(default_factory=list)
-    antennas: list = field(default_factory=list)  # the layout's antennas (`antspin.scene.Antenna`)
-    scene: Scene | None = None  # the layout itself
+
+    @property
+    def references(self) -> list[Tag]:
+        return self.scene.references
+
+    @property
+    def antennas(self) -> list:
+        return self.scene.antennas
 
 
 @dataclass
@@ -209,12 +215,12 @@ def evaluate(scene: Scene, params, worlds: int = 2, seed: int = 0, method: str =
     for k in range(worlds):
         world = draw_world(params, seed + k, scene).params  # the same worlds for every layout
         est = get_method(method).locate(simulate(scene, world, seed=seed + k))
-        got = [t.error_m for t in est.tags if t.located and t.error_m is not None]
-        for t in est.tags:
-            if t.located and t.error_m is not None and t.epc in errors:
-                errors[t.epc].append(float(t.error_m))
+        got = [(t.epc, float(t.error_m)) for t in est.tags
+               if t.located and t.error_m is not None and t.epc in errors]
+        for epc, e in got:
+            errors[epc].append(e)
         if got:
-            world_means.append(float(np.mean(got)))
+            world_means.append(float(np.mean([e for _, e in got])))
     targets = []
     for tag in placed:
         e = np.array(errors[tag.epc])
@@ -224,12 +230,11 @@ def evaluate(scene: Scene, params, worlds: int = 2, seed: int = 0, method: str =
                                   e.size / max(worlds, 1), bounds.get(tag.epc), cov.get(tag.epc, {})))
     all_e = np.array([e for v in errors.values() for e in v])
     located = all_e.size / max(len(placed) * worlds, 1)
-    layout = LayoutPlan(name, description, list(scene.references), targets,
+    layout = LayoutPlan(name, description, scene, targets,
                         float(all_e.mean()) if all_e.size else math.nan,
                         float(np.percentile(all_e, 90)) if all_e.size else math.nan,
                         float(np.std(world_means, ddof=1) / math.sqrt(len(world_means)))
-                        if len(world_means) > 1 else math.nan, located=located, antennas=list(scene.antennas),
-                        scene=scene)
+                        if len(world_means) > 1 else math.nan, located=located)
     risks(scene, layout)
     return layout
 

@@ -167,7 +167,7 @@ class PlanPanel:
         """Move the references (and antennas) to the recommended layout, and forecast it."""
         with self.lock:
             p = self.plan
-            if p is None or p.best is p.current or p.best.scene is None:
+            if p is None or p.best is p.current:
                 raise ValueError("no better layout to apply: forecast first")
             if self.source != "scene":
                 raise ValueError("Apply moves a scene's references; a recorded capture's were read where "
