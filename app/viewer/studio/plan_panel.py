@@ -34,6 +34,12 @@ def error_rgb(err_cm: np.ndarray, top_cm: float) -> np.ndarray:
     return rgb.astype(np.uint8)
 
 
+def map_top_cm(p) -> float:
+    """The error at the map's red end: the 95th percentile of the targets' forecasts (cm)."""
+    err = np.array([100 * t.mean_m for t in p.current.targets])
+    return float(np.nanpercentile(err, 95)) if np.isfinite(err).any() else 1.0
+
+
 def _square() -> Mesh:
     """A square in the tag's face plane (local y-z), its normal +x."""
     h = MAP_SQUARE_M / 2
@@ -42,7 +48,7 @@ def _square() -> Mesh:
     return Mesh(v, f, np.tile(np.float32([1, 0, 0]), (4, 1)), np.full((4, 3), 255, np.uint8))
 
 
-def panel_text(p, scale_cm: float) -> str:
+def panel_text(p) -> str:
     """The forecast for the panel, in short Markdown: the numbers, the map's scale, the
     targets most at risk, the layouts ranked."""
     import math
@@ -50,16 +56,14 @@ def panel_text(p, scale_cm: float) -> str:
     from antspin.planner import rank
 
     from ...plan import _change
+    from ...plan import _cm as cm
 
     cur = p.current
     risky = sorted((t for t in cur.targets if t.risks), key=lambda t: -t.mean_m if math.isfinite(t.mean_m)
                    else -math.inf)
-    def cm(x: float) -> str:
-        return f"{100 * x:.1f}" if math.isfinite(x) else "–"
-
     lines = [f"**Predicted error** {cm(cur.mean_m)} cm mean (± {cm(cur.spread_m)}), "
              f"{cm(cur.p90_m)} cm p90, over {p.worlds} randomised worlds of `{p.method}`.",
-             f"Map: green 0 cm, red {scale_cm:.0f} cm or more.", ""]
+             f"Map: green 0 cm, red {map_top_cm(p):.0f} cm or more.", ""]
     if risky:
         lines.append(f"**At risk** ({len(risky)} of {len(cur.targets)}):")
         lines += [f"- {t.epc[-4:]}: {t.risks[0]}" for t in risky[:4]]
@@ -86,7 +90,6 @@ class PlanPanel:
                                                 "which targets are at risk, and where the references "
                                                 "should go.")
         self.plan = None
-        self.plan_scale_cm = 0.0  # the map's red end
         self.plan_generation = 0  # bumped when something else is opened: a forecast running then is dropped
         self._plan_thread: threading.Thread | None = None
         self._plan_again: bool | None = None  # a forecast asked for while one runs (with alternatives?)
@@ -134,7 +137,7 @@ class PlanPanel:
                         note = "" if self.source == "scene" else (
                             "\n\n*A recorded capture: forecast in the simulator's nominal world family, not "
                             "the capture's own physics; Apply is for scenes.*")
-                        self.g_plan_text.content = panel_text(got, self.plan_scale_cm) + note
+                        self.g_plan_text.content = panel_text(got) + note
                         self.g_plan_apply.disabled = got.best is got.current or self.source != "scene"
             except Exception as e:  # noqa: BLE001 - shown to the user
                 self.g_plan_text.content = f"⚠ **{type(e).__name__}**: {e}"
@@ -153,15 +156,12 @@ class PlanPanel:
             return
         targets = p.current.targets
         pos = np.array([t.position_m for t in targets], dtype=float)
-        tags = [self.scene.tag(t.epc) for t in targets]
-        normals = model.tag_normals(self.scene, tags, pos)
+        normals = model.tag_normals(self.scene, targets, pos)  # a target's plan carries its plane
         wxyz = quats_xyzw(tag_rotations(normals))[:, [3, 0, 1, 2]]
         err = np.array([100 * t.mean_m for t in targets])
-        top = float(np.nanpercentile(err, 95)) if np.isfinite(err).any() else 1.0
         self.nodes["/plan"] = self.server.scene.add_frame("/plan", show_axes=False)
         self._batched("/plan/map", _square(), pos + 0.012 * normals, [t.epc for t in targets],
-                      error_rgb(err, top), wxyz=wxyz)
-        self.plan_scale_cm = top
+                      error_rgb(err, map_top_cm(p)), wxyz=wxyz)
 
     def apply_plan(self) -> None:
         """Move the references (and antennas) to the recommended layout, and forecast it."""
