@@ -158,15 +158,19 @@ def unwrap_full_turn(t_s: np.ndarray, spin: Spin, rssi_dbm: np.ndarray | None = 
     if not spin.is_full_turn or t_s.size < 2:
         return t_s, 0.0
     if rssi_dbm is None:
-        turn = spin.duration_s
-        gaps = np.append(np.diff(t_s), (t_s[0] + turn) - t_s[-1])  # the last one wraps
-        k = int(np.argmax(gaps))
-        if k == gaps.size - 1:  # the cut falls at the spin's own start/end
-            return t_s, 0.0
-        shifted = t_s.copy()
-        shifted[: k + 1] += turn
-        return shifted, turn
+        gaps = np.append(np.diff(t_s), (t_s[0] + spin.duration_s) - t_s[-1])  # the last one wraps
+        return _cut_after(t_s, int(np.argmax(gaps)), spin.duration_s)
     return unwrap_full_turns([(t_s, rssi_dbm)], spin, [gap_s])[0]
+
+
+def _cut_after(t_s: np.ndarray, k: int, turn_s: float) -> tuple[np.ndarray, float]:
+    """The reads up to gap ``k`` moved one turn later, and the shift; none when ``k`` is the
+    gap that wraps (the cut falls at the spin's own start/end)."""
+    if k == t_s.size - 1:
+        return t_s, 0.0
+    shifted = t_s.copy()
+    shifted[: k + 1] += turn_s
+    return shifted, turn_s
 
 
 #: Padded elements (tags x reads) per batch of `unwrap_full_turns`: its temporaries (the
@@ -240,12 +244,8 @@ def _unwrap_batch(tags: list[tuple[np.ndarray, np.ndarray]], spin: Spin, gaps_s:
             cut = c + turn / 2 if c + turn / 2 < spin.t_end_s else c - turn / 2
             before = t < cut
             out[i] = (np.where(before, t + turn, t), turn if before.any() else 0.0)
-        elif k[j] == n[j] - 1:  # the cut falls at the spin's own start/end
-            out[i] = (t, 0.0)
         else:
-            shifted = t.copy()
-            shifted[: k[j] + 1] += turn
-            out[i] = (shifted, turn)
+            out[i] = _cut_after(t, int(k[j]), turn)
     return out
 
 
