@@ -49,6 +49,10 @@ CROWDED_M = 0.05
 REFERENCE_INSET_M = 0.05
 #: How far `antenna_layouts` moves the antennas.
 ANTENNA_STEP_M = 0.25
+#: The grid `antenna_search` moves them on, up and closer (negative: down and farther).
+ANTENNA_SEARCH_M = (-0.5, -0.25, 0.0, 0.25, 0.5)
+#: How many of the screened layouts `plan` verifies by Monte Carlo.
+VERIFY = 3
 #: References closer in height than this cannot tell a height from a range.
 SAME_HEIGHT_M = 0.10
 
@@ -77,6 +81,7 @@ class TargetPlan:
     bound_m: float | None
     coverage: dict[str, Coverage] = field(default_factory=dict)
     risks: list[str] = field(default_factory=list)
+    model_m: float | None = None  # the layout model's expected error (`antspin.sim.layout_error`)
 
 
 @dataclass
@@ -92,6 +97,8 @@ class LayoutPlan:
     spread_m: float  # standard error of the mean over the worlds: the forecast's own noise
     located: float = 1.0  # the share of (target, world) pairs located
     risks: list[str] = field(default_factory=list)
+    kind: str = "monte-carlo"  # or "quick": the layout model scaled by a Monte Carlo (`quick`)
+    quick_m: float | None = None  # a verified layout: what the quick screen forecast for it
 
     @property
     def references(self) -> list[Tag]:
@@ -108,8 +115,9 @@ class Plan:
     method: str
     worlds: int
     current: LayoutPlan
-    alternatives: list[LayoutPlan]
+    alternatives: list[LayoutPlan]  # forecast by Monte Carlo, as the current layout is
     seconds: float
+    screened: list[LayoutPlan] = field(default_factory=list)  # every layout searched, quick, best first
 
     @property
     def best(self) -> LayoutPlan:
@@ -117,7 +125,9 @@ class Plan:
 
     def to_json(self) -> dict:
         """The plan as plain data (metres, dB, degrees), for tools: every layout with its
-        forecast, references, antennas and risks, and each target of the current one."""
+        forecast, references, antennas, spins and risks, and each target of the current one;
+        ``alternatives`` are the verified layouts (Monte Carlo), ``screened`` every one searched
+        (quick forecasts, `quick`)."""
         def num(x):
             return None if x is None or not math.isfinite(x) else round(float(x), 4)
 
@@ -129,12 +139,18 @@ class Plan:
                    "p90_error_m": num(lay.p90_m), "standard_error_m": num(lay.spread_m), "risks": lay.risks,
                    "references": [{"epc": r.epc, "plane": r.plane, "position_m": vec(r.position_m)}
                                   for r in lay.references],
-                   "antennas": [{"id": a.id, "position_m": vec(a.position_m)} for a in lay.antennas]}
+                   "antennas": [{"id": a.id, "position_m": vec(a.position_m)} for a in lay.antennas],
+                   "spins": [{"id": s.id, "antenna": s.antenna,
+                              "start_azimuth_deg": num(math.degrees(s.start_azimuth_rad)),
+                              "sweep_deg": num(math.degrees(s.sweep_rad))} for s in lay.scene.spins],
+                   "forecast": lay.kind}
+            if lay.quick_m is not None:
+                doc["quick_error_m"] = num(lay.quick_m)
             if targets:
                 doc["targets"] = [{
                     "epc": t.epc, "plane": t.plane, "position_m": vec(t.position_m),
                     "mean_error_m": num(t.mean_m), "p90_error_m": num(t.p90_m), "located": num(t.located),
-                    "bound_m": num(t.bound_m), "risks": t.risks,
+                    "bound_m": num(t.bound_m), "model_m": num(t.model_m), "risks": t.risks,
                     "coverage": {sid: {"reads": c.reads, "read_span_deg": num(c.read_span_deg),
                                        "margin_db": num(c.margin_db)} for sid, c in t.coverage.items()},
                 } for t in lay.targets]
@@ -143,6 +159,7 @@ class Plan:
         return {"format": "antspin-plan", "version": 1, "method": self.method, "worlds": self.worlds,
                 "seconds": num(self.seconds), "current": layout(self.current, True),
                 "alternatives": [layout(lay, False) for lay in self.alternatives],
+                "screened": [layout(lay, False) for lay in self.screened],
                 "recommended": self.best.name}
 
 
@@ -200,8 +217,10 @@ def evaluate(scene: Scene, params, worlds: int = 2, seed: int = 0, method: str =
     from .sim import simulate
     from .sim.bound import rms_bound_m
     from .sim.family import draw_world
+    from .sim.layout_error import layout_errors
 
     placed = [t for t in scene.targets if t.position_m is not None]  # a recorded capture may not say
+    model = layout_errors(scene, params)
     if like is None:
         nominal_capture = simulate(scene, params, seed=seed)
         cov = coverage(scene, params, nominal_capture, seed)
@@ -227,7 +246,8 @@ def evaluate(scene: Scene, params, worlds: int = 2, seed: int = 0, method: str =
         targets.append(TargetPlan(tag.epc, tag.position_m, tag.plane,
                                   float(e.mean()) if e.size else math.nan,
                                   float(np.percentile(e, 90)) if e.size else math.nan,
-                                  e.size / max(worlds, 1), bounds.get(tag.epc), cov.get(tag.epc, {})))
+                                  e.size / max(worlds, 1), bounds.get(tag.epc), cov.get(tag.epc, {}),
+                                  model_m=model[tag.epc].rms_m if tag.epc in model else None))
     all_e = np.array([e for v in errors.values() for e in v])
     located = all_e.size / max(len(placed) * worlds, 1)
     layout = LayoutPlan(name, description, scene, targets,
@@ -370,24 +390,29 @@ def reference_layouts(scene: Scene) -> list[tuple[str, str, Scene]]:
         groups = [None]
     else:
         return []
-    out = []
-    for name, what, keys in kinds:
-        moved, extra, gone, taken = {}, [], set(), {t.epc for t in scene.tags}
-        for pid in groups:
-            own = [r for r in scene.references if r.plane == pid]
-            for i, key in enumerate(keys):
-                at = corners[pid][key].copy()
-                if i < len(own):
-                    moved[own[i].epc] = at
-                else:
-                    extra.append(Tag(_new_epc(own[0].epc, i, taken), "reference", at, pid))
-            gone |= {r.epc for r in own[len(keys):]}
-        # in the scene's own order: the simulator draws each tag's gain in turn, so the
-        # targets keep theirs and the layouts differ only where the references are
-        tags = [dataclasses.replace(t, position_m=moved[t.epc]) if t.epc in moved else t
-                for t in scene.tags if t.epc not in gone]
-        out.append((name, what, dataclasses.replace(scene, tags=tags + extra)))
-    return out
+    return [(name, what, with_references(scene, {pid: [corners[pid][key] for key in keys] for pid in groups}))
+            for name, what, keys in kinds]
+
+
+def with_references(scene: Scene, placed: dict[str | None, list[np.ndarray]]) -> Scene:
+    """``scene`` with the references of each plane (None: off the planes) at ``placed[plane]``:
+    its own references move there in order, a position more than it has gets a new EPC, a
+    reference more than the positions goes; planes not in ``placed`` keep theirs."""
+    moved, extra, gone, taken = {}, [], set(), {t.epc for t in scene.tags}
+    for pid, positions in placed.items():
+        own = [r for r in scene.references if r.plane == pid]
+        for i, at in enumerate(positions):
+            if i < len(own):
+                moved[own[i].epc] = np.array(at, dtype=float)
+            else:
+                like = own[0].epc if own else (scene.tags[0].epc if scene.tags else "E2000000000000000000")
+                extra.append(Tag(_new_epc(like, i, taken), "reference", np.array(at, dtype=float), pid))
+        gone |= {r.epc for r in own[len(positions):]}
+    # in the scene's own order: the simulator draws each tag's gain in turn, so the targets
+    # keep theirs and the layouts differ only where the references are
+    tags = [dataclasses.replace(t, position_m=moved[t.epc]) if t.epc in moved else t
+            for t in scene.tags if t.epc not in gone]
+    return dataclasses.replace(scene, tags=tags + extra)
 
 
 def _box_corners(scene: Scene) -> dict[str, np.ndarray] | None:
@@ -410,41 +435,103 @@ def _box_corners(scene: Scene) -> dict[str, np.ndarray] | None:
             for sx in "-+" for sy in "-+" for sz in "-+"}
 
 
-def antenna_layouts(scene: Scene, step_m: float = ANTENNA_STEP_M) -> list[tuple[str, str, Scene]]:
-    """The antennas moved (module docstring, 4): ``step_m`` lower and higher, and, where an
-    antenna's targets lie to one side of it, ``step_m`` closer to them and farther away
-    (the U-shape of Shen §6.4). Every antenna moves at once, each towards its own targets."""
+def _antenna_frame(scene: Scene):
+    """The targets (n, 3) and, per antenna id, the unit horizontal direction to its own
+    targets (the ones nearest to it), None where they are all around it."""
     pts = np.array([t.position_m for t in scene.targets if t.position_m is not None]).reshape(-1, 3)
     if not len(pts) or not scene.antennas:
-        return []
+        return pts, {}
     towards = {}
     ants = np.array([a.position_m for a in scene.antennas])
     nearest = np.argmin(np.linalg.norm(pts[:, None, :2] - ants[None, :, :2], axis=2), axis=1)
     for k, a in enumerate(scene.antennas):
-        own = pts[nearest == k] if np.any(nearest == k) else pts  # the targets nearest to it
+        own = pts[nearest == k] if np.any(nearest == k) else pts
         d = own[:, :2].mean(axis=0) - a.position_m[:2]
         towards[a.id] = np.r_[d / np.linalg.norm(d), 0.0] if np.linalg.norm(d) > 0.3 else None
+    return pts, towards
 
-    def moved(name: str, what: str, offset) -> tuple[str, str, Scene] | None:
-        ants = []
-        for a in scene.antennas:
-            off = offset(a)
-            if off is None:
-                return None
-            p = a.position_m + off
-            if p[2] < 0.2 or np.min(np.linalg.norm(pts[:, :2] - p[:2], axis=1)) < 0.3:
-                return None  # on the floor, or in the shelf
-            ants.append(dataclasses.replace(a, position_m=p))
-        return name, what, dataclasses.replace(scene, antennas=ants)
 
+def moved_antennas(scene: Scene, up_m: float = 0.0, closer_m: float = 0.0) -> Scene | None:
+    """Every antenna ``up_m`` higher and ``closer_m`` closer to its own targets (negative:
+    lower, farther); None if one would be on the floor (under 20 cm), inside the targets
+    (within 30 cm of one), or has no side to move to."""
+    pts, towards = _antenna_frame(scene)
+    if not towards:
+        return None
+    ants = []
+    for a in scene.antennas:
+        if closer_m and towards[a.id] is None:
+            return None
+        p = a.position_m + np.array([0.0, 0.0, up_m]) + (closer_m * towards[a.id] if closer_m else 0.0)
+        if p[2] < 0.2 or np.min(np.linalg.norm(pts[:, :2] - p[:2], axis=1)) < 0.3:
+            return None
+        ants.append(dataclasses.replace(a, position_m=p))
+    return dataclasses.replace(scene, antennas=ants)
+
+
+def half_sweeps(scene: Scene, margin_rad: float = math.radians(10.0)) -> Scene | None:
+    """Every spin turned into a 180° sweep centred on its antenna's tags, in the same time
+    (so twice the reads per degree); None where a spin's tags span more than 180° less
+    ``margin_rad`` on each side, or a spin already sweeps 180° or less."""
+    spins = []
+    for spin in scene.spins:
+        if spin.sweep_rad <= math.pi + 1e-9:
+            return None
+        ant = scene.antenna(spin.antenna)
+        pts = np.array([t.position_m for t in scene.tags if t.position_m is not None]).reshape(-1, 3)
+        if not len(pts):
+            return None
+        bearings = np.arctan2(pts[:, 1] - ant.position_m[1], pts[:, 0] - ant.position_m[0])
+        centre = math.atan2(np.sin(bearings).mean(), np.cos(bearings).mean())
+        off = (bearings - centre + math.pi) % (2 * math.pi) - math.pi
+        if np.max(np.abs(off)) > math.pi / 2 - margin_rad:
+            return None
+        start = centre - spin.direction * math.pi / 2
+        spins.append(dataclasses.replace(spin, start_azimuth_rad=start, sweep_rad=math.pi))
+    return dataclasses.replace(scene, spins=spins)
+
+
+def antenna_layouts(scene: Scene, step_m: float = ANTENNA_STEP_M) -> list[tuple[str, str, Scene]]:
+    """The antennas moved (module docstring, 4): ``step_m`` lower and higher, and, where an
+    antenna's targets lie to one side of it, ``step_m`` closer to them and farther away
+    (the U-shape of Shen §6.4). Every antenna moves at once, each towards its own targets."""
     step = f"{100 * step_m:.0f} cm"
-    out = [moved(f"{step} lower", f"the antennas {step} lower", lambda a: np.array([0.0, 0.0, -step_m])),
-           moved(f"{step} higher", f"the antennas {step} higher", lambda a: np.array([0.0, 0.0, step_m])),
-           moved(f"{step} closer", f"the antennas {step} closer to their targets",
-                 lambda a: None if towards[a.id] is None else step_m * towards[a.id]),
-           moved(f"{step} farther", f"the antennas {step} farther from their targets",
-                 lambda a: None if towards[a.id] is None else -step_m * towards[a.id])]
-    return [o for o in out if o is not None]
+    out = [(f"{step} lower", f"the antennas {step} lower", moved_antennas(scene, up_m=-step_m)),
+           (f"{step} higher", f"the antennas {step} higher", moved_antennas(scene, up_m=step_m)),
+           (f"{step} closer", f"the antennas {step} closer to their targets",
+            moved_antennas(scene, closer_m=step_m)),
+           (f"{step} farther", f"the antennas {step} farther from their targets",
+            moved_antennas(scene, closer_m=-step_m))]
+    return [o for o in out if o[2] is not None]
+
+
+def antenna_search(scene: Scene, params, base: LayoutPlan, steps_m=ANTENNA_SEARCH_M) -> list[LayoutPlan]:
+    """The antennas on a grid of heights and distances to their targets (``steps_m`` each
+    way, every antenna at once), and the 180° sweep (`half_sweeps`) where the layout is
+    one-sided, here and at the grid's best; each quick-forecast (`quick`), best first."""
+    def name(up: float, closer: float) -> str:
+        words = [f"{abs(100 * up):.0f} cm {'higher' if up > 0 else 'lower'}"] if up else []
+        words += [f"{abs(100 * closer):.0f} cm {'closer' if closer > 0 else 'farther'}"] if closer else []
+        return ", ".join(words)
+
+    out = []
+    for up in steps_m:
+        for closer in steps_m:
+            if not up and not closer:
+                continue
+            other = moved_antennas(scene, up, closer)
+            if other is not None:
+                out.append(quick(base, other, params, f"antennas {name(up, closer)}", f"the antennas "
+                                 f"{name(up, closer)} (than now)"))
+    out.sort(key=rank)
+    for where, what in [(scene, "here"), *((o.scene, o.name) for o in out[:1])]:
+        half = half_sweeps(where)
+        if half is not None:
+            label = "180° sweep" + ("" if what == "here" else f", {what}")
+            out.append(quick(base, half, params, label, f"a 180° sweep centred on the tags in the same spin "
+                             f"time ({what})"))
+    out.sort(key=rank)
+    return out
 
 
 def _new_epc(like: str, i: int, taken: set[str]) -> str:
@@ -460,29 +547,176 @@ def _new_epc(like: str, i: int, taken: set[str]) -> str:
         k += 1
 
 
+# ---------------------------------------------------------------------------- quick forecast and search
+
+
+def model_coverage(model) -> dict[str, dict[str, Coverage]]:
+    """Per target EPC and spin id, the coverage of a `antspin.sim.layout_error.LayoutModel`
+    (expected reads, degrees read, forward margin): `coverage` without a simulation."""
+    out: dict[str, dict[str, Coverage]] = {}
+    for k in model.targets:
+        out[model.tags[k].epc] = {spin.id: Coverage(int(round(float(s.spin_reads[k]))),
+                                                    float(s.read_span_deg[k]), float(s.margin_db[k]))
+                                  for spin, s in model.spins}
+    return out
+
+
+def quick(base: LayoutPlan, scene: Scene, params, name: str = "current",
+          description: str = "the scene as given", model=None, references=None) -> LayoutPlan:
+    """A forecast in milliseconds, for a drag in the studio and to screen a search: each
+    target's error in ``scene`` from the layout model (`antspin.sim.layout_error`: the
+    expected noise floor and the nominal world's multipath bias, calibration included),
+    times the ratio ``base`` (a Monte Carlo forecast of the same targets) measured between
+    its own error and the model's. So a layout unchanged forecasts exactly ``base``, and a
+    change moves each target by what the physics says it moves; a target ``base`` has no
+    ratio for takes the median ratio. ``model``/``references``: a prebuilt
+    `LayoutModel` and the references chosen in it (`reference_search`)."""
+    from .sim.layout_error import LayoutModel
+
+    model = model if model is not None else LayoutModel(scene, params)
+    errors = model.errors(references)
+    cov = model_coverage(model)
+    ratios = {t.epc: t.mean_m / t.model_m for t in base.targets
+              if t.model_m and math.isfinite(t.mean_m) and math.isfinite(t.model_m)}
+    typical = float(np.median(list(ratios.values()))) if ratios else 1.0
+    old = {t.epc: t for t in base.targets}
+    targets = []
+    for tag in (t for t in scene.targets if t.position_m is not None):
+        e = errors.get(tag.epc)
+        was = old.get(tag.epc)
+        rms = e.rms_m if e is not None else None
+        mean = ratios.get(tag.epc, typical) * rms if rms is not None else math.nan
+        tail = (was.p90_m / was.mean_m if was is not None and was.mean_m > 0 and math.isfinite(was.p90_m)
+                else 1.0)
+        located = was.located if was is not None else 1.0
+        targets.append(TargetPlan(tag.epc, tag.position_m, tag.plane, mean, tail * mean,
+                                  located if rms is not None else 0.0, e.bound_m if e is not None else None,
+                                  cov.get(tag.epc, {}), model_m=rms))
+    means = np.array([t.mean_m for t in targets])
+    ok = np.isfinite(means)
+    scale = base.p90_m / base.mean_m if base.mean_m > 0 and math.isfinite(base.p90_m) else 1.0
+    mean = float(means[ok].mean()) if ok.any() else math.nan
+    located = float(np.mean([t.located for t in targets])) if targets else 0.0
+    layout = LayoutPlan(name, description, scene, targets, mean, scale * mean, math.nan, located=located,
+                        kind="quick")
+    risks(scene, layout)
+    return layout
+
+
+def _reference_candidates(scene: Scene):
+    """Where references could go, per group of the scene's references (module docstring, 4):
+    on a plane, a 3 x 3 grid over its face (`_face_extent`: corners, edge middles, centre);
+    off the planes, the rack's eight corners (`_box_corners`). {group: (positions (C, 3), how
+    many the scene has there)}."""
+    out = {}
+    for pid in sorted({r.plane for r in scene.references if r.plane is not None}):
+        extent = _face_extent(scene, pid)
+        if extent is None:
+            continue
+        (u0, u1, v0, v1), base, along, up = extent
+        grid = [base + cu * along + cv * up
+                for cv in (v0, (v0 + v1) / 2, v1) for cu in (u0, (u0 + u1) / 2, u1)]
+        out[pid] = (np.array(grid), sum(r.plane == pid for r in scene.references))
+    loose = [r for r in scene.references if r.plane is None]
+    if loose:
+        box = _box_corners(scene)
+        if box is not None:
+            out[None] = (np.array([box[k] for k in sorted(box)]), len(loose))
+    return out
+
+
+def reference_search(scene: Scene, params, base: LayoutPlan, limit: int = 400) -> list[LayoutPlan]:
+    """Every placement of the scene's references among `_reference_candidates` (as many on
+    each plane as it has now, the same choice of grid cells on every plane), quick-forecast
+    (`quick`) from one layout model, best first. At most ``limit`` placements."""
+    import itertools
+
+    from .sim.layout_error import LayoutModel
+
+    cand = _reference_candidates(scene)
+    if not cand:
+        return []
+    groups = sorted(cand, key=str)
+    sizes = {len(cand[g][0]) for g in groups}
+    if len(sizes) != 1:
+        return []
+    n_cells = sizes.pop()
+    counts = {cand[g][1] for g in groups}
+    if len(counts) != 1:
+        return []
+    count = counts.pop()
+    choices = list(itertools.islice(itertools.combinations(range(n_cells), count), limit))
+    positions = np.vstack([cand[g][0] for g in groups])
+    planes = [g for g in groups for _ in range(n_cells)]
+    # the targets, and every candidate; the chosen ones become the references
+    bare = dataclasses.replace(scene, tags=[t for t in scene.tags if t.role != "reference"])
+    model = LayoutModel(bare, params, positions, planes)
+    out = []
+    for choice in choices:
+        idx = [len(model.tags) + gi * n_cells + c for gi in range(len(groups)) for c in choice]
+        placed = {g: [cand[g][0][c] for c in choice] for g in groups}
+        where = ", ".join(_cell_name(c, n_cells) for c in choice)
+        other = with_references(scene, placed)
+        out.append(quick(base, other, params, f"references at {where}",
+                         f"the references at the face's {where}", model=model, references=idx))
+    out.sort(key=rank)
+    return out
+
+
+def _cell_name(cell: int, n_cells: int) -> str:
+    if n_cells == 9:
+        return ("bottom-left", "bottom", "bottom-right", "left", "centre", "right", "top-left", "top",
+                "top-right")[cell]
+    return f"corner {cell + 1}"
+
+
 def rank(layout: LayoutPlan) -> tuple[float, float]:
     """How layouts are ranked: first by the share of targets located (a layout that loses
     the hard ones must not look better for it), then by the mean error."""
     return (-round(layout.located, 3), layout.mean_m if math.isfinite(layout.mean_m) else math.inf)
 
 
+def _same_layout(a: Scene, b: Scene) -> bool:
+    def key(scene: Scene):
+        refs = sorted((str(r.plane), *np.round(r.position_m, 3)) for r in scene.references)
+        ants = [tuple(np.round(x.position_m, 3)) for x in scene.antennas]
+        spins = [(round(s.start_azimuth_rad, 3), round(s.sweep_rad, 3)) for s in scene.spins]
+        return refs, ants, spins
+    return key(a) == key(b)
+
+
 def plan(scene: Scene, params, worlds: int = 2, seed: int = 0, method: str = "fused",
-         alternatives: bool = True, antennas: bool = False) -> Plan:
-    """The scene's forecast and, with ``alternatives``, every `reference_layouts` one on the
-    same worlds, best first; with ``antennas`` the `antenna_layouts` too (their coverage and
-    bound are their own: the antennas move)."""
+         alternatives: bool = True, antennas: bool = True, verify: int = VERIFY) -> Plan:
+    """The scene's forecast (`evaluate`) and, with ``alternatives``, a search: the named
+    `reference_layouts`, every `reference_search` placement and, with ``antennas``, the
+    `antenna_layouts` and the `antenna_search` grid, all quick-forecast from the current
+    layout's Monte Carlo (`quick`); the best ``verify`` of them that differ are then
+    forecast by Monte Carlo on the same worlds (`evaluate`) and ranked with the current
+    layout. The screened ones stay in ``Plan.screened``, best first."""
     t0 = time.perf_counter()
     current = evaluate(scene, params, worlds, seed, method)
-    alts = []
+    screened: list[LayoutPlan] = []
+    verified: list[LayoutPlan] = []
     if alternatives:
-        for name, what, other in reference_layouts(scene):
-            alts.append(evaluate(other, params, worlds, seed, method, name, what, like=current))
-    if antennas:
-        for name, what, other in antenna_layouts(scene):
-            alts.append(evaluate(other, params, worlds, seed, method, name, what))
-    alts.sort(key=rank)
-    return Plan(scene, method, worlds, current, alts, time.perf_counter() - t0)
+        layouts = reference_layouts(scene) + (antenna_layouts(scene) if antennas else [])
+        named = [quick(current, other, params, name, what) for name, what, other in layouts]
+        searched = reference_search(scene, params, current) + (antenna_search(scene, params, current)
+                                                                if antennas else [])
+        for lay in named + searched:  # a layout found twice keeps its name
+            if not any(_same_layout(lay.scene, s.scene) for s in screened) \
+                    and not _same_layout(lay.scene, scene):
+                screened.append(lay)
+        screened.sort(key=rank)
+        for lay in screened[:verify]:
+            same_antennas = lay.scene.antennas is scene.antennas and lay.scene.spins is scene.spins
+            mc = evaluate(lay.scene, params, worlds, seed, method, lay.name, lay.description,
+                          like=current if same_antennas else None)
+            mc.quick_m = lay.mean_m
+            verified.append(mc)
+    verified.sort(key=rank)
+    return Plan(scene, method, worlds, current, verified, time.perf_counter() - t0, screened)
 
 
-__all__ = ["Coverage", "LayoutPlan", "Plan", "TargetPlan", "antenna_layouts", "coverage", "evaluate", "plan",
-           "reference_layouts", "risks"]
+__all__ = ["Coverage", "LayoutPlan", "Plan", "TargetPlan", "antenna_layouts", "antenna_search", "coverage",
+           "evaluate", "half_sweeps", "model_coverage", "moved_antennas", "plan", "quick",
+           "reference_layouts", "reference_search", "risks", "with_references"]

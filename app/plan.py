@@ -1,12 +1,12 @@
 """``antspin plan SCENE``: the deployment planner's summary and heat maps (`antspin.planner`).
 
     antspin plan paper-2d [--worlds 2] [--seed 0] [--method fused] [--out DIR] [--json FILE]
-                          [--no-alternatives] [--antennas]
+                          [--no-alternatives] [--no-antennas] [--verify 3]
 
-Prints the predicted error of the scene's layout, the targets at risk and why, and the
-reference layouts (with ``--antennas`` the antenna placements too) ranked on the same
-worlds; writes a PNG heat map of the predicted error per plane (a top view for targets on
-no plane) into ``--out``.
+Prints the predicted error of the scene's layout, the targets at risk and why, the layouts
+searched (reference placements; the antennas' height, distance and sweep) by their quick
+forecast, and the best few verified on the same worlds; writes a PNG heat map of the
+predicted error per plane (a top view for targets on no plane) into ``--out``.
 """
 
 from __future__ import annotations
@@ -60,19 +60,27 @@ def summary(p) -> str:
                      + "; ".join(t.risks))
     for r in cur.risks:
         lines.append(f"Layout: {r}")
+    if p.screened:
+        lines.append(f"Searched {len(p.screened)} other layouts by the quick forecast (the layout model: "
+                     "expected noise floor and the nominal world's multipath, times this forecast's ratio to "
+                     "it); the best, mean cm:")
+        for lay in p.screened[:6]:
+            lines.append(f"  {lay.name:38s} {_cm(lay.mean_m):>6s}  {_change(lay.mean_m, cur.mean_m)}")
+        lines += [f"  {line}" for line in _paper_findings(p)]
     if p.alternatives:
-        lines.append("Other layouts, on the same worlds (mean / p90 cm, change of the mean):")
+        lines.append("Verified by Monte Carlo on the same worlds (mean / p90 cm, change of the mean; quick):")
         for lay in sorted([cur, *p.alternatives], key=rank):
             mark = "  <- best" if lay is p.best else ""
-            tail = "" if lay is cur else f"  {_change(lay.mean_m, cur.mean_m)}"
+            tail = "" if lay is cur else f"  {_change(lay.mean_m, cur.mean_m)}  (quick {_cm(lay.quick_m)})"
             if lay.located < 1:
                 tail += f"  (located {100 * lay.located:.0f} %)"
-            lines.append(f"  {lay.name:18s} {_cm(lay.mean_m):>6s} / {_cm(lay.p90_m):>6s}{tail}  "
-                         f"({lay.description}){mark}")
+            lines.append(f"  {lay.name:38s} {_cm(lay.mean_m):>6s} / {_cm(lay.p90_m):>6s}{tail}{mark}")
             for r in lay.risks if lay is not cur else []:
                 lines.append(f"      {r}")
         best = p.best
-        if best is not cur:
+        if best is cur:
+            lines.append("Recommended: keep this layout: none verified better.")
+        else:
             lines.append(f"Recommended: {best.name} ({best.description}):")
             lines += [f"  {line}" for line in _moves(p.scene, best)]
         if best is not cur and not math.isfinite(cur.spread_m):
@@ -83,6 +91,36 @@ def summary(p) -> str:
                          f"forecast's noise ({_cm(cur.spread_m)} cm): run with more --worlds before moving "
                          "tags.")
     return "\n".join(lines)
+
+
+def _paper_findings(p) -> list[str]:
+    """Shen §6.4's two findings, as the quick forecasts of this scene say: diagonal references
+    against an adjacent pair at one height, and the U-shape of the error with the antenna's
+    distance to its targets."""
+    by_name = {lay.name: lay for lay in p.screened}
+    out = []
+    diagonal = [by_name[n] for n in ("diagonal /", "diagonal \\", "body diagonal") if n in by_name]
+    level = [by_name[n] for n in ("bottom pair", "top pair", "bottom four", "top four") if n in by_name]
+    if diagonal and level:
+        d, a = min(diagonal, key=lambda x: x.mean_m), min(level, key=lambda x: x.mean_m)
+        verdict = "agrees with Shen §6.4" if d.mean_m < a.mean_m else "does not agree with Shen §6.4 here"
+        out.append(f"Diagonal references {_cm(d.mean_m)} cm ({d.name}) against one height {_cm(a.mean_m)} cm "
+                   f"({a.name}): {verdict}.")
+    sweep = [(0.0, p.current.mean_m)]
+    for lay in p.screened:
+        words = lay.name.removeprefix("antennas ").split(", ")
+        if lay.name.startswith("antennas ") and len(words) == 1 and words[0].endswith(("closer", "farther")):
+            d = float(words[0].split()[0]) / 100
+            sweep.append((d if words[0].endswith("closer") else -d, lay.mean_m))
+    if len(sweep) >= 3:
+        sweep.sort()
+        best = min(sweep, key=lambda x: x[1])
+        curve = ", ".join(f"{100 * d:+.0f}: {_cm(e)}" for d, e in sweep)
+        shape = ("a U-shape, best " + (f"{abs(100 * best[0]):.0f} cm {'closer' if best[0] > 0 else 'farther'}"
+                                       if best[0] else "where it is")
+                 if sweep[0][1] > best[1] < sweep[-1][1] else "no U-shape within the range searched")
+        out.append(f"Error against the antennas' distance (cm closer: cm error): {curve}; {shape}.")
+    return out
 
 
 def _moves(scene, layout) -> list[str]:
@@ -106,6 +144,12 @@ def _moves(scene, layout) -> list[str]:
         old = scene.antenna(a.id)
         if not (old.position_m == a.position_m).all():
             out.append(f"antenna {a.id}: {cm(old.position_m)} -> {cm(a.position_m)}")
+    for s in layout.scene.spins:
+        old = next((o for o in scene.spins if o.id == s.id), None)
+        if old is not None and (old.sweep_rad, old.start_azimuth_rad) != (s.sweep_rad, s.start_azimuth_rad):
+            out.append(f"spin {s.id}: sweep {math.degrees(s.sweep_rad):.0f}° from "
+                       f"{math.degrees(s.start_azimuth_rad):.0f}° in the same time (was "
+                       f"{math.degrees(old.sweep_rad):.0f}°)")
     return out
 
 
@@ -187,7 +231,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     scene, params = load_scene(path)
     scene.extra.setdefault("name", path.stem)
     p = plan(scene, params, worlds=args.worlds, seed=args.seed, method=args.method,
-             alternatives=not args.no_alternatives, antennas=args.antennas)
+             alternatives=not args.no_alternatives, antennas=not args.no_antennas, verify=args.verify)
     print(summary(p))
     for f in heat_maps(p, args.out, path.stem):
         print(f"heat map: {f}")
@@ -214,6 +258,9 @@ def register(sub) -> None:
     pl.add_argument("--out", type=Path, default=Path("."), help="folder for the heat maps (default .)")
     pl.add_argument("--json", metavar="FILE", help="also write the plan as JSON (every layout, every target)")
     pl.add_argument("--no-alternatives", action="store_true", help="forecast the scene's layout only")
-    pl.add_argument("--antennas", action="store_true",
-                    help="also move the antennas (lower, higher, closer, farther); about twice as long")
+    pl.add_argument("--no-antennas", action="store_true",
+                    help="search reference placements only, not the antennas' height, distance and sweep")
+    pl.add_argument("--verify", type=int, default=3, metavar="N",
+                    help="verify the best N searched layouts by Monte Carlo (default 3; each about as long "
+                    "as the forecast)")
     pl.set_defaults(func=cmd_plan)

@@ -154,3 +154,57 @@ def test_layouts_survive_odd_scenes_new_references_get_unique_epcs():
     # every plane laid out: each plane's two new corners get EPCs of their own
     both = {name: other for name, _, other in reference_layouts(scene)}["four corners"]
     assert len({t.epc for t in both.tags}) == len(both.tags) == len(scene.tags) + 4
+
+
+def test_a_quick_forecast_of_the_same_layout_is_its_monte_carlo_and_a_moved_one_follows_the_physics():
+    from antspin.planner import moved_antennas, quick
+
+    scene, params = _front_shelf(8)
+    base = evaluate(scene, params, worlds=1)
+    same = quick(base, scene, params)
+    assert same.kind == "quick" and base.kind == "monte-carlo"
+    assert [t.mean_m for t in same.targets] == pytest.approx([t.mean_m for t in base.targets], rel=1e-9)
+    lower = quick(base, moved_antennas(scene, up_m=-0.5), params)
+    assert lower.mean_m != pytest.approx(same.mean_m, rel=0.02)
+    # coverage from the layout model: the antenna moved, so did the reads and the margins
+    a = [c.margin_db for t in same.targets for c in t.coverage.values()]
+    b = [c.margin_db for t in lower.targets for c in t.coverage.values()]
+    assert a != pytest.approx(b, abs=0.1)
+
+
+def test_half_sweeps_centre_a_one_sided_layout_and_refuse_one_all_round():
+    from antspin.planner import half_sweeps
+
+    scene, _ = load_scene(ROOT / "assets" / "scenes" / "dense-shelf.json")
+    half = half_sweeps(scene)
+    assert half is not None and half.tags is scene.tags
+    for old, new in zip(scene.spins, half.spins, strict=True):
+        assert new.sweep_rad == pytest.approx(np.pi) and new.duration_s == old.duration_s
+        ant = scene.antenna(new.antenna).position_m
+        mid = new.start_azimuth_rad + new.direction * np.pi / 2
+        for t in scene.tags:
+            off = np.angle(np.exp(1j * (np.arctan2(*(t.position_m - ant)[1::-1]) - mid)))
+            assert abs(off) < np.radians(80)
+    two_sided, _ = load_scene(PAPER_2D)
+    assert half_sweeps(two_sided) is None
+
+
+def test_plan_searches_by_quick_forecast_and_verifies_the_best_by_monte_carlo():
+    from antspin.planner import plan
+    from app.plan import summary
+
+    scene, params = _front_shelf(6)
+    p = plan(scene, params, worlds=1, verify=1)
+    assert len(p.screened) > 30 and all(lay.kind == "quick" for lay in p.screened)
+    assert [lay.mean_m for lay in p.screened] == sorted(lay.mean_m for lay in p.screened)
+    names = {lay.name for lay in p.screened}
+    assert {"diagonal /", "bottom pair", "25 cm lower"} <= names  # the named ones keep their names
+    assert any(n.startswith("antennas ") for n in names)
+    assert any(n.startswith("references at ") for n in names)
+    (verified,) = p.alternatives
+    assert verified.kind == "monte-carlo" and verified.quick_m == p.screened[0].mean_m
+    doc = p.to_json()
+    assert doc["screened"][0]["forecast"] == "quick" and doc["alternatives"][0]["quick_error_m"] > 0
+    assert doc["current"]["targets"][0]["model_m"] > 0 and doc["current"]["spins"][0]["sweep_deg"] == 360
+    text = summary(p)
+    assert "Searched" in text and "Verified by Monte Carlo" in text and "Recommended:" in text

@@ -306,7 +306,15 @@ def test_plan_panel_forecasts_maps_follows_a_drag_and_applies_the_best_layout(st
         return p is not first and not studio.forecasting and np.allclose(
             next(r for r in p.current.references if r.epc == ref.epc).position_m, target)
 
+    # at once, the quick forecast of the moved layout (the layout model, scaled by the first's ratio)
+    until(lambda: studio.quick_plan is not None and np.allclose(
+        next(r for r in studio.quick_plan.references if r.epc == ref.epc).position_m, target),
+        "the quick forecast of the drag", timeout_s=120)
+    quick = studio.quick_plan
+    assert quick.kind == "quick" and [t.epc for t in quick.targets] == [t.epc for t in first.current.targets]
+    assert [t.mean_m for t in quick.targets] != pytest.approx([t.mean_m for t in first.current.targets])
     until(forecast_of_the_drag_end, "the forecast of where the drag ended", timeout_s=300)
+    assert not studio.quick_shown  # the Monte Carlo replaced it
     assert not np.array_equal(np.array(studio.server.scene.get_handle_by_name("/plan/map").batched_colors),
                               colors)
     # apply: the first forecast's best layout, for the references

@@ -133,7 +133,7 @@ class Studio(DataPanel, MethodPanel, LayersPanel, EditPanel, PlanPanel, TagPanel
             self.stop_spin(wait=True)
         with self.lock:
             self.selected, self.stopped, self.estimates = None, False, None
-            self.plan = None  # a forecast of what was open before
+            self.plan, self.quick_plan, self.quick_shown = None, None, False  # forecasts of what was open
             self.plan_generation += 1  # and one still running for it is dropped
             self.g_plan_apply.disabled = True
             for prefix in ("/reads", "/selection", "/rays", "/errors", "/tags", "/plan"):

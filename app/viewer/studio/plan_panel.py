@@ -4,8 +4,10 @@
 square on every target's face by its predicted error (green to red, the scale in the
 panel), and lists the targets at risk and the other reference layouts, ranked on the same
 worlds. *Apply the recommended layout* moves the references there. After a gizmo moves an
-antenna or a reference, the layout alone is forecast again in the background, and the map
-follows (a few seconds for a 40-tag scene: a simulation and a location per world).
+antenna or a reference, the map follows at once with the quick forecast
+(`antspin.planner.quick`: the layout model times the last Monte Carlo's ratio to it, about
+0.1 s for a 40-tag scene), and the layout is forecast again by Monte Carlo in the
+background, which replaces it a few seconds later.
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ from ..meshes import Mesh, quats_xyzw, tag_rotations
 
 #: Worlds per forecast in the studio: the command line's default (`antspin plan`).
 PLAN_WORLDS = 2
+#: Searched layouts the studio verifies by Monte Carlo (the command line verifies 3).
+PLAN_VERIFY = 2
 #: Side of the square drawn on a target's face (m).
 MAP_SQUARE_M = 0.05
 
@@ -35,7 +39,8 @@ def error_rgb(err_cm: np.ndarray, top_cm: float) -> np.ndarray:
 
 
 def map_top_cm(p) -> float:
-    """The error at the map's red end: the 95th percentile of the targets' forecasts (cm)."""
+    """The error at the map's red end: the 95th percentile of the targets' forecasts (cm),
+    of the last Monte Carlo (a quick forecast after a drag keeps its scale)."""
     err = np.array([100 * t.mean_m for t in p.current.targets])
     return float(np.nanpercentile(err, 95)) if np.isfinite(err).any() else 1.0
 
@@ -70,9 +75,10 @@ def panel_text(p) -> str:
         lines.append("")
     lines += [f"- {r}" for r in cur.risks]
     if p.alternatives:
-        lines += ["**Layouts** (mean cm, change):", ""]
+        lines += [f"**Layouts**: {len(p.screened)} searched by the quick forecast, the best "
+                  f"{len(p.alternatives)} verified by Monte Carlo (mean cm, change; quick):", ""]
         for lay in sorted([cur, *p.alternatives], key=rank)[:6]:
-            change = "" if lay is cur else f" ({_change(lay.mean_m, cur.mean_m)})"
+            change = "" if lay is cur else f" ({_change(lay.mean_m, cur.mean_m)}; quick {cm(lay.quick_m)})"
             best = " ← recommended" if lay is p.best and lay is not cur else ""
             name = "**current**" if lay is cur else lay.name
             lines.append(f"- {name}: {cm(lay.mean_m)}{change}{best}")
@@ -93,6 +99,12 @@ class PlanPanel:
         self.plan_generation = 0  # bumped when something else is opened: a forecast running then is dropped
         self._plan_thread: threading.Thread | None = None
         self._plan_again: bool | None = None  # a forecast asked for while one runs (with alternatives?)
+        self.quick_plan = None  # the last quick forecast drawn (after a move)
+        self.quick_shown = False  # and it is on the map, until a Monte Carlo replaces it
+        self.layout_version = 0  # bumped by every move: a forecast older than what is drawn is not drawn
+        self._drawn_version = -1
+        self._quick_thread: threading.Thread | None = None
+        self._quick_pending = False
         self.g_plan_run.on_click(lambda e: self._safely(lambda: self.forecast(alternatives=True, wait=False)))
         self.g_plan_apply.on_click(lambda e: self._safely(self.apply_plan))
 
@@ -125,14 +137,15 @@ class PlanPanel:
 
         while True:
             with self.lock:
-                scene, generation = self.scene, self.plan_generation
+                scene, generation, version = self.scene, self.plan_generation, self.layout_version
                 params = self.params if self.params is not None else SimParams()
-            self.g_plan_text.content = "forecasting… (simulating and locating the layout)"
+            if not self.quick_shown:
+                self.g_plan_text.content = "forecasting… (simulating and locating the layout)"
             try:
-                got = plan(scene, params, worlds=PLAN_WORLDS, alternatives=alternatives)
+                got = plan(scene, params, worlds=PLAN_WORLDS, alternatives=alternatives, verify=PLAN_VERIFY)
                 with self.lock:
-                    if generation == self.plan_generation:  # still what is open
-                        self.plan = got
+                    if generation == self.plan_generation and version >= self._drawn_version:
+                        self.plan, self.quick_shown, self._drawn_version = got, False, version
                         self.draw_plan()
                         note = "" if self.source == "scene" else (
                             "\n\n*A recorded capture: forecast in the simulator's nominal world family, not "
@@ -148,13 +161,16 @@ class PlanPanel:
                     return
                 alternatives = again
 
-    def draw_plan(self) -> None:
-        """``/plan/map``: a square on each target's face, coloured by its predicted error."""
+    def draw_plan(self, layout=None) -> None:
+        """``/plan/map``: a square on each target's face, coloured by its predicted error
+        (``layout``'s, a quick forecast; default the last Monte Carlo's), on the scale of
+        the last Monte Carlo."""
         self._remove("/plan")
         p = self.plan
-        if p is None or not p.current.targets:
+        layout = layout if layout is not None else (p.current if p is not None else None)
+        if p is None or not layout.targets:
             return
-        targets = p.current.targets
+        targets = layout.targets
         pos = np.array([t.position_m for t in targets], dtype=float)
         normals = model.tag_normals(self.scene, targets, pos)  # a target's plan carries its plane
         wxyz = quats_xyzw(tag_rotations(normals))[:, [3, 0, 1, 2]]
@@ -180,6 +196,52 @@ class PlanPanel:
         self.forecast(alternatives=False, wait=False)
 
     def layout_moved(self) -> None:
-        """A gizmo moved an antenna or a reference: forecast the layout again if one was shown."""
-        if self.plan is not None:
-            self.forecast(alternatives=False, wait=False)
+        """A gizmo moved an antenna or a reference: if a forecast is shown, the quick one
+        follows at once (`_quick_loop`) and the Monte Carlo in the background."""
+        if self.plan is None:
+            return
+        with self.lock:
+            self.layout_version += 1
+            self._quick_pending = True
+            if self._quick_thread is None or not self._quick_thread.is_alive():
+                self._quick_thread = threading.Thread(target=self._quick_loop, daemon=True,
+                                                      name="studio-quick")
+                self._quick_thread.start()
+        self.forecast(alternatives=False, wait=False)
+
+    def quick_forecast(self) -> None:
+        """The quick forecast of the open layout from the last Monte Carlo (`antspin.planner.quick`),
+        drawn unless a newer forecast already is."""
+        from antspin.planner import quick
+        from antspin.sim import SimParams
+
+        from ...plan import _cm as cm
+
+        with self.lock:
+            p, scene, generation, version = self.plan, self.scene, self.plan_generation, self.layout_version
+            params = self.params if self.params is not None else SimParams()
+        if p is None:
+            return
+        got = quick(p.current, scene, params, "moved", "the layout as moved")
+        with self.lock:
+            if generation != self.plan_generation or version < self._drawn_version or self.plan is not p:
+                return
+            self.quick_plan, self.quick_shown, self._drawn_version = got, True, version
+            self.draw_plan(got)
+            self.g_plan_text.content = (
+                f"**Quick forecast** {cm(got.mean_m)} cm mean, {cm(got.p90_m)} cm p90 (the last Monte Carlo: "
+                f"{cm(p.current.mean_m)} cm): the layout model times that Monte Carlo's ratio to it. "
+                f"Map: green 0 cm, red {map_top_cm(p):.0f} cm or more.\n\n*Monte Carlo of the moved layout "
+                "running…*")
+
+    def _quick_loop(self) -> None:
+        while True:
+            with self.lock:
+                if not self._quick_pending:
+                    self._quick_thread = None
+                    return
+                self._quick_pending = False
+            try:
+                self.quick_forecast()
+            except Exception as e:  # noqa: BLE001 - shown to the user
+                self.g_plan_text.content = f"⚠ **{type(e).__name__}**: {e}"
