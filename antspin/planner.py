@@ -53,6 +53,11 @@ ANTENNA_STEP_M = 0.25
 ANTENNA_SEARCH_M = (-0.5, -0.25, 0.0, 0.25, 0.5)
 #: How many of the screened layouts `plan` verifies by Monte Carlo.
 VERIFY = 3
+#: Outside the beam's half-power width in elevation with less margin than this, a target
+#: is at the edge of the coverage (Shen §6.4.2: "low data quality"): twice the weak margin.
+EDGE_MARGIN_DB = 2 * WEAK_MARGIN_DB
+#: A target farther than this times the layout's median distance is "far".
+FAR_FACTOR = 1.5
 #: References closer in height than this cannot tell a height from a range.
 SAME_HEIGHT_M = 0.10
 
@@ -99,6 +104,16 @@ class LayoutPlan:
     risks: list[str] = field(default_factory=list)
     kind: str = "monte-carlo"  # or "quick": the layout model scaled by a Monte Carlo (`quick`)
     quick_m: float | None = None  # a verified layout: what the quick screen forecast for it
+    world_means_m: list[float] = field(default_factory=list)  # a Monte Carlo's mean per world, in order
+    reference_coverage: dict[str, dict[str, Coverage]] = field(default_factory=dict)  # the layout model's
+
+    def gain_sd_m(self, other: LayoutPlan) -> float:
+        """The standard error of ``other.mean_m - self.mean_m`` from the worlds both were
+        forecast in (the same worlds: common random numbers, so paired); NaN with fewer than two."""
+        n = min(len(self.world_means_m), len(other.world_means_m))
+        d = np.array(other.world_means_m[:n]) - np.array(self.world_means_m[:n])
+        d = d[np.isfinite(d)]
+        return float(np.std(d, ddof=1) / math.sqrt(d.size)) if d.size > 1 else math.nan
 
     @property
     def references(self) -> list[Tag]:
@@ -217,10 +232,11 @@ def evaluate(scene: Scene, params, worlds: int = 2, seed: int = 0, method: str =
     from .sim import simulate
     from .sim.bound import rms_bound_m
     from .sim.family import draw_world
-    from .sim.layout_error import layout_errors
+    from .sim.layout_error import LayoutModel
 
     placed = [t for t in scene.targets if t.position_m is not None]  # a recorded capture may not say
-    model = layout_errors(scene, params)
+    layout_model = LayoutModel(scene, params)
+    model = layout_model.errors()
     if like is None:
         nominal_capture = simulate(scene, params, seed=seed)
         cov = coverage(scene, params, nominal_capture, seed)
@@ -238,8 +254,7 @@ def evaluate(scene: Scene, params, worlds: int = 2, seed: int = 0, method: str =
                if t.located and t.error_m is not None and t.epc in errors]
         for epc, e in got:
             errors[epc].append(e)
-        if got:
-            world_means.append(float(np.mean([e for _, e in got])))
+        world_means.append(float(np.mean([e for _, e in got])) if got else math.nan)
     targets = []
     for tag in placed:
         e = np.array(errors[tag.epc])
@@ -250,21 +265,46 @@ def evaluate(scene: Scene, params, worlds: int = 2, seed: int = 0, method: str =
                                   model_m=model[tag.epc].rms_m if tag.epc in model else None))
     all_e = np.array([e for v in errors.values() for e in v])
     located = all_e.size / max(len(placed) * worlds, 1)
+    seen = np.array([m for m in world_means if math.isfinite(m)])
     layout = LayoutPlan(name, description, scene, targets,
                         float(all_e.mean()) if all_e.size else math.nan,
                         float(np.percentile(all_e, 90)) if all_e.size else math.nan,
-                        float(np.std(world_means, ddof=1) / math.sqrt(len(world_means)))
-                        if len(world_means) > 1 else math.nan, located=located)
-    risks(scene, layout)
+                        float(np.std(seen, ddof=1) / math.sqrt(seen.size)) if seen.size > 1 else math.nan,
+                        located=located, world_means_m=world_means,
+                        reference_coverage=model_coverage(layout_model, references=True))
+    risks(scene, layout, params)
     return layout
 
 
-def risks(scene: Scene, layout: LayoutPlan) -> None:
-    """Fill in ``layout``'s risks and each target's (module docstring, 3)."""
+def risks(scene: Scene, layout: LayoutPlan, params=None) -> None:
+    """Fill in ``layout``'s risks and each target's (module docstring, 3). With ``params``,
+    also the two sides of Shen's U-shape (§6.4.2): a target outside the beam's half-power
+    width in elevation (too close: at the edge of the coverage), or much farther than the
+    layout's others (too far: each degree of bearing error costs more there)."""
+    from .sim.antenna import ReaderPattern
+
     pos = np.array([t.position_m for t in layout.targets], dtype=float).reshape(-1, 3)
     located = [t.mean_m for t in layout.targets if math.isfinite(t.mean_m)]
     median = float(np.median(located)) if located else math.nan
+    ants = layout.antennas
+    reach = (np.min(np.linalg.norm(pos[:, None, :] - np.array([a.position_m for a in ants])[None], axis=2),
+                    axis=1) if len(pos) and ants else np.zeros(len(pos)))
+    typical = float(np.median(reach)) if len(reach) else math.nan
     for k, t in enumerate(layout.targets):
+        if params is not None:
+            margin = min((c.margin_db for c in t.coverage.values()), default=math.inf)
+            for a in ants:
+                v = t.position_m - a.position_m
+                el = math.degrees(math.atan2(v[2], math.hypot(v[0], v[1])) - a.tilt_rad)
+                half = math.degrees(ReaderPattern.for_antenna(a, params).hpbw_el_rad) / 2
+                if abs(el) > half and margin < EDGE_MARGIN_DB:
+                    t.risks.append(f"at the beam's edge: {abs(el):.0f}° {'above' if el > 0 else 'below'} "
+                                   f"antenna {a.id}'s boresight (half-power {half:.0f}°), {margin:+.1f} dB "
+                                   "margin (too close: the near side of Shen's U-shape, §6.4.2)")
+            if len(reach) >= 4 and reach[k] > FAR_FACTOR * typical:
+                t.risks.append(f"far: {reach[k]:.1f} m from the nearest antenna, over {FAR_FACTOR:g}x the "
+                               f"layout's median {typical:.1f} m; each degree of bearing error is "
+                               f"{100 * reach[k] * math.pi / 180:.1f} cm here (the far side of the U-shape)")
         for sid, c in t.coverage.items():
             if c.reads == 0 or c.margin_db < 0:
                 t.risks.append(f"outside the powered zone of spin {sid}: {c.margin_db:+.1f} dB at "
@@ -291,6 +331,14 @@ def risks(scene: Scene, layout: LayoutPlan) -> None:
             t.risks.append(f"predicted {100 * t.mean_m:.0f} cm, over twice the layout's median "
                            f"{100 * median:.0f} cm")
     refs = layout.references
+    for spin in layout.scene.spins:
+        if len(refs) < 2 or not layout.reference_coverage:
+            break
+        seen = sum(1 for c in layout.reference_coverage.values()
+                   if spin.id in c and c[spin.id].reads > 0 and c[spin.id].margin_db >= 0)
+        if seen < 2:
+            layout.risks.append(f"spin {spin.id} reads {seen} of the {len(refs)} references: its timing is "
+                                + ("corrected by one offset alone" if seen else "not corrected"))
     if not refs:
         layout.risks.append("no reference tags: no timing correction, no path loss, no phase "
                             "calibration (`wang` locates without them: --method wang)")
@@ -451,18 +499,21 @@ def _antenna_frame(scene: Scene):
     return pts, towards
 
 
-def moved_antennas(scene: Scene, up_m: float = 0.0, closer_m: float = 0.0) -> Scene | None:
-    """Every antenna ``up_m`` higher and ``closer_m`` closer to its own targets (negative:
-    lower, farther); None if one would be on the floor (under 20 cm), inside the targets
-    (within 30 cm of one), or has no side to move to."""
+def moved_antennas(scene: Scene, up_m: float = 0.0, closer_m: float = 0.0, left_m: float = 0.0
+                   ) -> Scene | None:
+    """Every antenna ``up_m`` higher, ``closer_m`` closer to its own targets and ``left_m`` to
+    the left as it faces them (negative: lower, farther, right); None if one would be on the
+    floor (under 20 cm), inside the targets (within 30 cm of one), or has no side to move to."""
     pts, towards = _antenna_frame(scene)
     if not towards:
         return None
     ants = []
     for a in scene.antennas:
-        if closer_m and towards[a.id] is None:
+        if (closer_m or left_m) and towards[a.id] is None:
             return None
-        p = a.position_m + np.array([0.0, 0.0, up_m]) + (closer_m * towards[a.id] if closer_m else 0.0)
+        p = a.position_m + np.array([0.0, 0.0, up_m])
+        if closer_m or left_m:
+            p = p + closer_m * towards[a.id] + left_m * np.cross([0.0, 0.0, 1.0], towards[a.id])
         if p[2] < 0.2 or np.min(np.linalg.norm(pts[:, :2] - p[:2], axis=1)) < 0.3:
             return None
         ants.append(dataclasses.replace(a, position_m=p))
@@ -507,22 +558,25 @@ def antenna_layouts(scene: Scene, step_m: float = ANTENNA_STEP_M) -> list[tuple[
 
 def antenna_search(scene: Scene, params, base: LayoutPlan, steps_m=ANTENNA_SEARCH_M) -> list[LayoutPlan]:
     """The antennas on a grid of heights and distances to their targets (``steps_m`` each
-    way, every antenna at once), and the 180° sweep (`half_sweeps`) where the layout is
-    one-sided, here and at the grid's best; each quick-forecast (`quick`), best first."""
-    def name(up: float, closer: float) -> str:
+    way, every antenna at once), sideways along the shelf by the same steps, and the 180°
+    sweep (`half_sweeps`) where the layout is one-sided, here and at the grid's best; each
+    quick-forecast (`quick`), best first."""
+    def name(up: float, closer: float, left: float = 0.0) -> str:
         words = [f"{abs(100 * up):.0f} cm {'higher' if up > 0 else 'lower'}"] if up else []
         words += [f"{abs(100 * closer):.0f} cm {'closer' if closer > 0 else 'farther'}"] if closer else []
+        words += [f"{abs(100 * left):.0f} cm {'left' if left > 0 else 'right'}"] if left else []
         return ", ".join(words)
 
     out = []
-    for up in steps_m:
-        for closer in steps_m:
-            if not up and not closer:
-                continue
-            other = moved_antennas(scene, up, closer)
-            if other is not None:
-                out.append(quick(base, other, params, f"antennas {name(up, closer)}", f"the antennas "
-                                 f"{name(up, closer)} (than now)"))
+    moves = [(up, closer, 0.0) for up in steps_m for closer in steps_m]
+    moves += [(0.0, 0.0, left) for left in steps_m]
+    for up, closer, left in moves:
+        if not (up or closer or left):
+            continue
+        other = moved_antennas(scene, up, closer, left)
+        if other is not None:
+            label = name(up, closer, left)
+            out.append(quick(base, other, params, f"antennas {label}", f"the antennas {label} (than now)"))
     out.sort(key=rank)
     for where, what in [(scene, "here"), *((o.scene, o.name) for o in out[:1])]:
         half = half_sweeps(where)
@@ -550,14 +604,22 @@ def _new_epc(like: str, i: int, taken: set[str]) -> str:
 # ---------------------------------------------------------------------------- quick forecast and search
 
 
-def model_coverage(model) -> dict[str, dict[str, Coverage]]:
+def model_coverage(model, references=None) -> dict[str, dict[str, Coverage]]:
     """Per target EPC and spin id, the coverage of a `antspin.sim.layout_error.LayoutModel`
-    (expected reads, degrees read, forward margin): `coverage` without a simulation."""
+    (expected reads, degrees read, forward margin): `coverage` without a simulation. With
+    ``references``, of the references instead: True for the model's own, or indices as
+    `LayoutModel.errors` takes them (keyed by position index for candidates)."""
     out: dict[str, dict[str, Coverage]] = {}
-    for k in model.targets:
-        out[model.tags[k].epc] = {spin.id: Coverage(int(round(float(s.spin_reads[k]))),
-                                                    float(s.read_span_deg[k]), float(s.margin_db[k]))
-                                  for spin, s in model.spins}
+    if references is None:
+        which = model.targets
+    elif references is True:
+        which = [k for k in range(len(model.tags)) if model.own_references[k]]
+    else:
+        which = list(references)
+    for k in which:
+        key = model.tags[k].epc if k < len(model.tags) else f"candidate {k - len(model.tags)}"
+        out[key] = {spin.id: Coverage(int(round(float(s.spin_reads[k]))), float(s.read_span_deg[k]),
+                                      float(s.margin_db[k])) for spin, s in model.spins}
     return out
 
 
@@ -598,8 +660,9 @@ def quick(base: LayoutPlan, scene: Scene, params, name: str = "current",
     mean = float(means[ok].mean()) if ok.any() else math.nan
     located = float(np.mean([t.located for t in targets])) if targets else 0.0
     layout = LayoutPlan(name, description, scene, targets, mean, scale * mean, math.nan, located=located,
-                        kind="quick")
-    risks(scene, layout)
+                        kind="quick", reference_coverage=model_coverage(
+                            model, True if references is None else references))
+    risks(scene, layout, params)
     return layout
 
 

@@ -83,13 +83,16 @@ def summary(p) -> str:
         else:
             lines.append(f"Recommended: {best.name} ({best.description}):")
             lines += [f"  {line}" for line in _moves(p.scene, best)]
-        if best is not cur and not math.isfinite(cur.spread_m):
+        gain, sd = cur.mean_m - best.mean_m, cur.gain_sd_m(best)
+        if best is not cur and not math.isfinite(sd):
             lines.append("One world: the forecast's own noise is unknown; run with --worlds 2 or more before "
                          "moving tags.")
-        elif best is not cur and cur.mean_m - best.mean_m < 2 * cur.spread_m:
-            lines.append(f"The best layout's gain ({_cm(cur.mean_m - best.mean_m)} cm) is within twice the "
-                         f"forecast's noise ({_cm(cur.spread_m)} cm): run with more --worlds before moving "
-                         "tags.")
+        elif best is not cur and gain < 2 * sd:
+            lines.append(f"The best layout's gain ({_cm(gain)} cm) is within twice its standard error over "
+                         f"the same worlds ({_cm(sd)} cm): run with more --worlds before moving tags.")
+        elif best is not cur:
+            lines.append(f"The gain, {_cm(gain)} cm, is over twice its standard error over the same worlds "
+                         f"({_cm(sd)} cm).")
     return "\n".join(lines)
 
 

@@ -76,6 +76,21 @@ def test_risks_name_the_unpowered_the_crowded_and_the_grazing():
     assert any("crowded" in r for r in plan[first.epc].risks)
     quiet = [t for t in plan.values() if t.epc not in {far.epc, twin.epc, first.epc}]
     assert quiet and not any("powered zone" in r or "crowded" in r for t in quiet for r in t.risks)
+    assert any(r.startswith("far: 9.") for r in plan[far.epc].risks)
+    assert not any(r.startswith("far") or "beam's edge" in r for t in quiet for r in t.risks)
+
+
+def test_risks_name_the_beams_edge_and_a_spin_that_reads_too_few_references():
+    """Shen's near side of the U-shape: a tag steeply below the antenna, weakly powered; and
+    a reference out of reach leaves the spin one to correct its timing with."""
+    scene, params = _front_shelf(6)
+    under = Tag("E2801160600002040000FA03", "target", np.array([0.0, 0.35, 0.05]), "front")
+    lost = dataclasses.replace(scene.references[1], position_m=np.array([6.0, 0.75, 0.85]))
+    tags = [lost if t.epc == lost.epc else t for t in scene.tags] + [under]
+    layout = evaluate(dataclasses.replace(scene, tags=tags), params, worlds=1)
+    edge = next(t for t in layout.targets if t.epc == under.epc)
+    assert any("beam's edge" in r and "below antenna A" in r for r in edge.risks), edge.risks
+    assert any("reads 1 of the 2 references" in r for r in layout.risks), layout.risks
 
 
 def test_plan_command_prints_the_forecast_and_writes_a_heat_map(tmp_path, capsys):

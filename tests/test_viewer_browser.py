@@ -182,4 +182,13 @@ def test_plan_panel_in_chromium_forecast_and_a_moved_reference_change_the_map(de
         assert not np.array_equal(before, after)  # the map was redrawn with the new forecast
         changed = (np.abs(before_px.astype(int) - after_px.astype(int)).sum(axis=-1) > 30).mean()
         assert changed > 1e-4, f"the canvas did not change ({changed:.6f} of its pixels)"
+        # the moved layout leaves as a scene file, which opens with the reference where it was put
+        with pg.expect_download(timeout=30_000) as dl:
+            pg.get_by_role("button", name="Download the scene").click()
+        assert dl.value.suggested_filename == "dense-shelf-layout.json"
+        from antspin.sim import load_scene
+
+        got, params = load_scene(dl.value.path())
+        assert np.allclose(got.tag(ref.epc).position_m, ref.position_m + [0.0, 0.0, 0.2])
+        assert params.tag_coupling_db == demo.params.tag_coupling_db  # its simulation kept
         assert not errors, errors

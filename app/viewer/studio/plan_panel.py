@@ -3,7 +3,8 @@
 *Forecast this layout* simulates the scene in randomised worlds and locates it, colours a
 square on every target's face by its predicted error (green to red, the scale in the
 panel), and lists the targets at risk and the other reference layouts, ranked on the same
-worlds. *Apply the recommended layout* moves the references there. After a gizmo moves an
+worlds. *Apply the recommended layout* moves the references there; *Download the scene*
+hands the layout, as moved or applied, to the browser as a scene file. After a gizmo moves an
 antenna or a reference, the map follows at once with the quick forecast
 (`antspin.planner.quick`: the layout model times the last Monte Carlo's ratio to it, about
 0.1 s for a 40-tag scene), and the layout is forecast again by Monte Carlo in the
@@ -13,6 +14,7 @@ background, which replaces it a few seconds later.
 from __future__ import annotations
 
 import dataclasses
+import json
 import threading
 
 import numpy as np
@@ -69,6 +71,12 @@ def panel_text(p) -> str:
     lines = [f"**Predicted error** {cm(cur.mean_m)} cm mean (± {cm(cur.spread_m)}), "
              f"{cm(cur.p90_m)} cm p90, over {p.worlds} randomised worlds of `{p.method}`.",
              f"Map: green 0 cm, red {map_top_cm(p):.0f} cm or more.", ""]
+    margins = [c.margin_db for t in cur.targets for c in t.coverage.values() if math.isfinite(c.margin_db)]
+    if margins:
+        powered = sum(1 for t in cur.targets if t.coverage and all(c.reads and c.margin_db >= 0
+                                                                  for c in t.coverage.values()))
+        lines[-1:-1] = [f"**Coverage** {powered}/{len(cur.targets)} targets powered in every spin, "
+                        f"{min(margins):+.1f} to {max(margins):+.1f} dB of margin at boresight."]
     if risky:
         lines.append(f"**At risk** ({len(risky)} of {len(cur.targets)}):")
         lines += [f"- {t.epc[-4:]}: {t.risks[0]}" for t in risky[:4]]
@@ -92,6 +100,7 @@ class PlanPanel:
         with gui.add_folder("Plan", expand_by_default=False):
             self.g_plan_run = gui.add_button("Forecast this layout")
             self.g_plan_apply = gui.add_button("Apply the recommended layout", disabled=True)
+            self.g_plan_download = gui.add_button("Download the scene")
             self.g_plan_text = gui.add_markdown("Forecast the open scene's accuracy before it is set up: "
                                                 "which targets are at risk, and where the references "
                                                 "should go.")
@@ -107,6 +116,7 @@ class PlanPanel:
         self._quick_pending = False
         self.g_plan_run.on_click(lambda e: self._safely(lambda: self.forecast(alternatives=True, wait=False)))
         self.g_plan_apply.on_click(lambda e: self._safely(self.apply_plan))
+        self.g_plan_download.on_click(lambda e: self._safely(lambda: self._download_scene(e.client)))
 
     @property
     def forecasting(self) -> bool:
@@ -194,6 +204,23 @@ class PlanPanel:
             self.g_summary.content = (self._summary_text()
                                       + f"\n\nlayout *{p.best.name}* applied: press *Re-run*")
         self.forecast(alternatives=False, wait=False)
+
+    def scene_bytes(self) -> bytes:
+        """The open layout as a scene file (`antspin.capture.scene_to_json`, its simulation
+        parameters kept): what `antspin plan`, `antspin simulate` and the studio open."""
+        from antspin.capture import scene_to_json
+
+        with self.lock:
+            if self.scene is None:
+                raise ValueError("open a scene or a capture first")
+            doc = scene_to_json(self.scene)
+        return (json.dumps(doc, indent=2) + "\n").encode("utf-8")
+
+    def _download_scene(self, client) -> None:
+        """Hand the layout, as moved or applied, to the browser (nothing is written here)."""
+        name = f"{self._stem()}-layout.json"
+        client.send_file_download(name, self.scene_bytes(), save_immediately=True)
+        self.g_summary.content = self._summary_text() + f"\n\ndownloaded {name}"
 
     def layout_moved(self) -> None:
         """A gizmo moved an antenna or a reference: if a forecast is shown, the quick one
