@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 from pathlib import Path
 
 # numpy and the engine load inside the command: `antspin --help` imports this module.
@@ -110,11 +111,11 @@ def _paper_findings(p) -> list[str]:
         out.append(f"Diagonal references {_cm(d.mean_m)} cm ({d.name}) against one height {_cm(a.mean_m)} cm "
                    f"({a.name}): {verdict}.")
     sweep = [(0.0, p.current.mean_m)]
-    for lay in p.screened:
-        words = lay.name.removeprefix("antennas ").split(", ")
-        if lay.name.startswith("antennas ") and len(words) == 1 and words[0].endswith(("closer", "farther")):
-            d = float(words[0].split()[0]) / 100
-            sweep.append((d if words[0].endswith("closer") else -d, lay.mean_m))
+    for lay in p.screened:  # "antennas 50 cm closer" (the search), "25 cm farther" (antenna_layouts)
+        move = re.fullmatch(r"(?:antennas )?(\d+) cm (closer|farther)", lay.name)
+        if move:
+            d = float(move[1]) / 100
+            sweep.append((d if move[2] == "closer" else -d, lay.mean_m))
     if len(sweep) >= 3:
         sweep.sort()
         best = min(sweep, key=lambda x: x[1])

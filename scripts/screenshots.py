@@ -195,6 +195,8 @@ def plan_shot(out_dir: Path, size=(1600, 900)) -> list[Path]:
         pg.goto(studio.url(), wait_until="domcontentloaded")
         pg.add_style_tag(content=browser.HIDE_NOTICES)
         pg.get_by_text("ANTspin studio").first.wait_for(timeout=30_000)
+        for folder in ("Data", "Method"):  # folded, so the forecast and the layouts show under Plan
+            pg.get_by_text(folder, exact=True).first.click()
         pg.get_by_text("Plan", exact=True).first.click()
         browser.press(pg, "Forecast this layout")
         deadline = time.monotonic() + 300
@@ -209,7 +211,7 @@ def plan_shot(out_dir: Path, size=(1600, 900)) -> list[Path]:
         a = studio.scene.antennas[0].position_m
         back = np.r_[(a - c)[:2], 0.0]
         side = np.array([-back[1], back[0], 0.0])
-        eye, target = c + 1.5 * back - 0.45 * side + np.array([0.0, 0.0, 0.35]), c
+        eye, target = c + 1.3 * back - 0.8 * side + np.array([0.0, 0.0, 0.3]), c  # the mast out of the way
         for client in studio.server.get_clients().values():
             client.camera.position, client.camera.look_at = tuple(eye), tuple(target)
         _settle(pg)

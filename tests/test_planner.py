@@ -223,3 +223,4 @@ def test_plan_searches_by_quick_forecast_and_verifies_the_best_by_monte_carlo():
     assert doc["current"]["targets"][0]["model_m"] > 0 and doc["current"]["spins"][0]["sweep_deg"] == 360
     text = summary(p)
     assert "Searched" in text and "Verified by Monte Carlo" in text and "Recommended:" in text
+    assert "Diagonal references" in text and "Shen §6.4" in text

@@ -75,7 +75,7 @@ def panel_text(p) -> str:
     if margins:
         powered = sum(1 for t in cur.targets if t.coverage and all(c.reads and c.margin_db >= 0
                                                                   for c in t.coverage.values()))
-        lines[-1:-1] = [f"**Coverage** {powered}/{len(cur.targets)} targets powered in every spin, "
+        lines[-1:-1] = ["", f"**Coverage** {powered}/{len(cur.targets)} targets powered in every spin, "
                         f"{min(margins):+.1f} to {max(margins):+.1f} dB of margin at boresight."]
     if risky:
         lines.append(f"**At risk** ({len(risky)} of {len(cur.targets)}):")
