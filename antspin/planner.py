@@ -727,10 +727,13 @@ def reference_search(scene: Scene, params, base: LayoutPlan, limit: int = 400) -
 
 
 def _cell_name(cell: int, n_cells: int) -> str:
+    """A candidate's name: a cell of a face's 3 x 3 grid, or a rack corner (`_box_corners`'
+    keys, sorted: the signs of x, y, z)."""
     if n_cells == 9:
         return ("bottom-left", "bottom", "bottom-right", "left", "centre", "right", "top-left", "top",
                 "top-right")[cell]
-    return f"corner {cell + 1}"
+    sx, sy, sz = sorted(f"{x}{y}{z}" for x in "-+" for y in "-+" for z in "-+")[cell]
+    return f"({'−' if sx == '-' else '+'}x {'−' if sy == '-' else '+'}y {'bottom' if sz == '-' else 'top'})"
 
 
 def rank(layout: LayoutPlan) -> tuple[float, float]:
