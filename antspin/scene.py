@@ -7,6 +7,7 @@ A `Scene` is everything in ``capture.json`` except the reads.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -30,6 +31,9 @@ class Antenna:
 
     def phase_centre_m(self, azimuth_rad: float | np.ndarray) -> np.ndarray:
         """Where the antenna is when its boresight points at ``azimuth_rad`` (arm offset)."""
+        if isinstance(azimuth_rad, float | int):  # one tag's bearing: no arrays to stack
+            return self.position_m + np.array([math.cos(azimuth_rad) * self.arm_m,
+                                               math.sin(azimuth_rad) * self.arm_m, 0.0])
         az = np.asarray(azimuth_rad, dtype=float)
         offset = np.stack([np.cos(az), np.sin(az), np.zeros_like(az)], axis=-1) * self.arm_m
         return self.position_m + offset

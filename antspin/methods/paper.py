@@ -12,7 +12,7 @@ by one of §5.6's three ideas (`PaperMethod.locate_3d`): ``aoa`` (1), ``sphere``
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -88,6 +88,8 @@ class PaperState:
     book: ReferenceBook
     scene: Scene
     references: list[Tag]
+    # Eq. 9's offsets by spin and the references used: the same for every target they serve
+    time_offsets: dict[tuple[str, tuple[str, ...]], list[float]] = field(default_factory=dict)
 
     def serving(self, target: Tag) -> list[Tag]:
         """The references of ``target``'s array (`antspin.scene.Scene.references_for`)."""
@@ -122,7 +124,7 @@ class PaperMethod(Method[PaperState]):
         serving = state.serving(target)
         t_tag = mine.t_s
         if self.options.correct_time:
-            t_tag = self._correct_time(tag, est, view, state.book, serving)
+            t_tag = self._correct_time(tag, est, view, state.book, serving, state.time_offsets)
         est.bearing_rad = float(view.rotation.azimuth_rad(t_tag))
         got = range_from_references(est.peak_rssi_dbm, spin.id, serving, state.book,
                                     self.options.max_distance_m, self.options.fallback, target.plane)
@@ -145,16 +147,22 @@ class PaperMethod(Method[PaperState]):
 
     @staticmethod
     def _correct_time(tag: TagEstimate, est: SpinEstimate, view: SpinView, book: ReferenceBook,
-                      serving: list[Tag]) -> float:
+                      serving: list[Tag], cache: dict | None = None) -> float:
         """Eq. 9 with the tag's own references read in the spin or, when none was, with any
-        reference the spin read (the offset is the turntable's, not the tag array's)."""
+        reference the spin read (the offset is the turntable's, not the tag array's).
+        ``cache``: offsets already found, by spin and references."""
         wanted = {r.epc for r in serving}
         refs = [p for p in book.by_spin.get(view.spin.id, []) if p.tag.epc in wanted] \
             or book.by_spin.get(view.spin.id, [])
         if not refs:
             tag.flag("no_time_correction", f"spin {view.spin.id}: no reference peak")
             return est.peak_t_s
-        offsets = [theoretical_peak_time(view.rotation, view.antenna, p.tag, p.t_s) - p.t_s for p in refs]
+        key = (view.spin.id, tuple(p.tag.epc for p in refs))
+        offsets = None if cache is None else cache.get(key)
+        if offsets is None:
+            offsets = [theoretical_peak_time(view.rotation, view.antenna, p.tag, p.t_s) - p.t_s for p in refs]
+            if cache is not None:
+                cache[key] = offsets
         est.details.update(time_correction_s=float(np.mean(offsets)),
                            time_references=[p.tag.epc for p in refs])
         return corrected_peak_time(est.peak_t_s, offsets)
