@@ -56,6 +56,9 @@ VERIFY = 3
 #: Outside the beam's half-power width in elevation with less margin than this, a target
 #: is at the edge of the coverage (Shen §6.4.2: "low data quality"): twice the weak margin.
 EDGE_MARGIN_DB = 2 * WEAK_MARGIN_DB
+#: A spinning antenna sees a tag's height only through its range: d / |dz| cm of height per
+#: cm of range. Beyond this (the tag within 19° of the antenna's height) the height is at risk.
+HEIGHT_GAIN_MAX = 3.0
 #: A target farther than this times the layout's median distance is "far".
 FAR_FACTOR = 1.5
 #: References closer in height than this cannot tell a height from a range.
@@ -301,6 +304,15 @@ def risks(scene: Scene, layout: LayoutPlan, params=None) -> None:
                     t.risks.append(f"at the beam's edge: {abs(el):.0f}° {'above' if el > 0 else 'below'} "
                                    f"antenna {a.id}'s boresight (half-power {half:.0f}°), {margin:+.1f} dB "
                                    "margin (too close: the near side of Shen's U-shape, §6.4.2)")
+            if ants:  # one antenna turning about a vertical axis sees height only through range
+                a = ants[int(np.argmin([np.linalg.norm(t.position_m - x.position_m) for x in ants]))]
+                v = t.position_m - a.position_m
+                gain = float(np.linalg.norm(v)) / max(abs(float(v[2])), 1e-6)
+                if gain > HEIGHT_GAIN_MAX:
+                    where = "above" if v[2] > 0 else "below"
+                    t.risks.append(f"height from range: {abs(100 * v[2]):.0f} cm {where} antenna {a.id}, "
+                                   f"1 cm of range error is {gain:.1f} cm of height here (move the antenna "
+                                   "higher or lower than its targets)")
             if len(reach) >= 4 and reach[k] > FAR_FACTOR * typical:
                 t.risks.append(f"far: {reach[k]:.1f} m from the nearest antenna, over {FAR_FACTOR:g}x the "
                                f"layout's median {typical:.1f} m; each degree of bearing error is "

@@ -81,16 +81,23 @@ def test_risks_name_the_unpowered_the_crowded_and_the_grazing():
 
 
 def test_risks_name_the_beams_edge_and_a_spin_that_reads_too_few_references():
-    """Shen's near side of the U-shape: a tag steeply below the antenna, weakly powered; and
-    a reference out of reach leaves the spin one to correct its timing with."""
+    """Shen's near side of the U-shape: a tag steeply below the antenna, weakly powered; a tag
+    level with the antenna, whose height only its range gives; and a reference out of reach
+    leaves the spin one to correct its timing with."""
     scene, params = _front_shelf(6)
     under = Tag("E2801160600002040000FA03", "target", np.array([0.0, 0.35, 0.05]), "front")
+    level = Tag("E2801160600002040000FA04", "target", np.array([0.1, 0.75, 1.2]), "front")
     lost = dataclasses.replace(scene.references[1], position_m=np.array([6.0, 0.75, 0.85]))
-    tags = [lost if t.epc == lost.epc else t for t in scene.tags] + [under]
+    tags = [lost if t.epc == lost.epc else t for t in scene.tags] + [under, level]
     layout = evaluate(dataclasses.replace(scene, tags=tags), params, worlds=1)
     edge = next(t for t in layout.targets if t.epc == under.epc)
     assert any("beam's edge" in r and "below antenna A" in r for r in edge.risks), edge.risks
     assert any("reads 1 of the 2 references" in r for r in layout.risks), layout.risks
+    # level with the antenna, its height comes from range, 7.6 times over
+    flat = next(t for t in layout.targets if t.epc == level.epc)
+    assert any(r.startswith("height from range: 10 cm below antenna A") and "7.6 cm" in r for r in flat.risks)
+    assert not any(r.startswith("height from range") for t in layout.targets if t.epc != level.epc
+                   for r in t.risks)
 
 
 def test_plan_command_prints_the_forecast_and_writes_a_heat_map(tmp_path, capsys):
