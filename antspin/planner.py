@@ -293,10 +293,12 @@ def risks(scene: Scene, layout: LayoutPlan, params=None) -> None:
     reach = (np.min(np.linalg.norm(pos[:, None, :] - np.array([a.position_m for a in ants])[None], axis=2),
                     axis=1) if len(pos) and ants else np.zeros(len(pos)))
     typical = float(np.median(reach)) if len(reach) else math.nan
+    spin_antenna = {s.id: s.antenna for s in layout.scene.spins}
     for k, t in enumerate(layout.targets):
         if params is not None:
-            margin = min((c.margin_db for c in t.coverage.values()), default=math.inf)
             for a in ants:
+                margin = min((c.margin_db for sid, c in t.coverage.items() if spin_antenna.get(sid) == a.id),
+                             default=math.inf)
                 v = t.position_m - a.position_m
                 el = math.degrees(math.atan2(v[2], math.hypot(v[0], v[1])) - a.tilt_rad)
                 half = math.degrees(ReaderPattern.for_antenna(a, params).hpbw_el_rad) / 2
@@ -304,7 +306,9 @@ def risks(scene: Scene, layout: LayoutPlan, params=None) -> None:
                     t.risks.append(f"at the beam's edge: {abs(el):.0f}° {'above' if el > 0 else 'below'} "
                                    f"antenna {a.id}'s boresight (half-power {half:.0f}°), {margin:+.1f} dB "
                                    "margin (too close: the near side of Shen's U-shape, §6.4.2)")
-            if ants:  # one antenna turning about a vertical axis sees height only through range
+            n = np.asarray(scene.plane(t.plane).normal, dtype=float) if t.plane is not None else None
+            flat = n is not None and abs(n[2]) > 0.9 * float(np.linalg.norm(n))  # its plane gives the height
+            if ants and not flat:  # one antenna turning about a vertical axis sees height only through range
                 a = ants[int(np.argmin([np.linalg.norm(t.position_m - x.position_m) for x in ants]))]
                 v = t.position_m - a.position_m
                 gain = float(np.linalg.norm(v)) / max(abs(float(v[2])), 1e-6)
@@ -533,9 +537,10 @@ def moved_antennas(scene: Scene, up_m: float = 0.0, closer_m: float = 0.0, left_
 
 
 def half_sweeps(scene: Scene, margin_rad: float = math.radians(10.0)) -> Scene | None:
-    """Every spin turned into a 180° sweep centred on its antenna's tags, in the same time
-    (so twice the reads per degree); None where a spin's tags span more than 180° less
-    ``margin_rad`` on each side, or a spin already sweeps 180° or less."""
+    """Every spin turned into a 180° sweep centred on the scene's tags as its antenna sees
+    them (each antenna must read every tag: 3-D needs two), in the same time (so twice the
+    reads per degree); None where they span more than 180° less ``margin_rad`` on each side,
+    or a spin already sweeps 180° or less."""
     spins = []
     for spin in scene.spins:
         if spin.sweep_rad <= math.pi + 1e-9:
@@ -659,17 +664,19 @@ def quick(base: LayoutPlan, scene: Scene, params, name: str = "current",
         e = errors.get(tag.epc)
         was = old.get(tag.epc)
         rms = e.rms_m if e is not None else None
-        mean = ratios.get(tag.epc, typical) * rms if rms is not None else math.nan
+        never = was is not None and not math.isfinite(was.mean_m)  # not located in any world: still not
+        mean = ratios.get(tag.epc, typical) * rms if rms is not None and not never else math.nan
         tail = (was.p90_m / was.mean_m if was is not None and was.mean_m > 0 and math.isfinite(was.p90_m)
                 else 1.0)
         located = was.located if was is not None else 1.0
         targets.append(TargetPlan(tag.epc, tag.position_m, tag.plane, mean, tail * mean,
-                                  located if rms is not None else 0.0, e.bound_m if e is not None else None,
-                                  cov.get(tag.epc, {}), model_m=rms))
+                                  located if math.isfinite(mean) else 0.0,
+                                  e.bound_m if e is not None else None, cov.get(tag.epc, {}), model_m=rms))
     means = np.array([t.mean_m for t in targets])
-    ok = np.isfinite(means)
+    weights = np.array([t.located for t in targets])  # as `evaluate` averages every (target, world) error
+    ok = np.isfinite(means) & (weights > 0)
     scale = base.p90_m / base.mean_m if base.mean_m > 0 and math.isfinite(base.p90_m) else 1.0
-    mean = float(means[ok].mean()) if ok.any() else math.nan
+    mean = float(np.average(means[ok], weights=weights[ok])) if ok.any() else math.nan
     located = float(np.mean([t.located for t in targets])) if targets else 0.0
     layout = LayoutPlan(name, description, scene, targets, mean, scale * mean, math.nan, located=located,
                         kind="quick", reference_coverage=model_coverage(
@@ -723,12 +730,13 @@ def reference_search(scene: Scene, params, base: LayoutPlan, limit: int = 400) -
     choices = list(itertools.islice(itertools.combinations(range(n_cells), count), limit))
     positions = np.vstack([cand[g][0] for g in groups])
     planes = [g for g in groups for _ in range(n_cells)]
-    # the targets, and every candidate; the chosen ones become the references
-    bare = dataclasses.replace(scene, tags=[t for t in scene.tags if t.role != "reference"])
-    model = LayoutModel(bare, params, positions, planes)
+    # the scene's tags, and every candidate; the chosen ones become the references. The
+    # scene's own references stay as tags sharing the read rate (as many as are chosen)
+    model = LayoutModel(scene, params, positions, planes)
     out = []
-    for choice in choices:
-        idx = [len(model.tags) + gi * n_cells + c for gi in range(len(groups)) for c in choice]
+    kept = [k for k, t in enumerate(model.tags) if t.role == "reference" and t.plane not in cand]
+    for choice in choices:  # a plane not searched keeps its references
+        idx = kept + [len(model.tags) + gi * n_cells + c for gi in range(len(groups)) for c in choice]
         placed = {g: [cand[g][0][c] for c in choice] for g in groups}
         where = ", ".join(_cell_name(c, n_cells) for c in choice)
         other = with_references(scene, placed)

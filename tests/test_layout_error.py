@@ -84,9 +84,9 @@ def test_no_reflector_no_bias_and_a_side_wall_biases_the_bearing_as_a_fit_to_the
     assert terms.bearing_bias_rad[k] == pytest.approx(vertex_bias, rel=0.25)  # 3.8° against 3.2°
 
 
-def _terms(turned_rad, bias_rad, phase_error_rad, carriers_hz, distance_m):
+def _terms(turned_rad, bias_rad, phase_error_rad, carriers_hz, distance_m, bearing_info=1e4):
     n = len(turned_rad)
-    return SpinTerms(bearing=np.full(n, 1e4), phase=np.full(n, 1e6), reads=np.full(n, 100.0),
+    return SpinTerms(bearing=np.full(n, bearing_info), phase=np.full(n, 1e6), reads=np.full(n, 100.0),
                      turned_rad=np.asarray(turned_rad, dtype=float), bearing_rad=np.zeros(n),
                      distance_m=np.asarray(distance_m, dtype=float), bearing_bias_rad=np.asarray(bias_rad),
                      phase_error_rad=np.asarray(phase_error_rad), carriers_hz=np.asarray(carriers_hz),
@@ -99,16 +99,25 @@ def test_the_timing_calibration_takes_an_offset_and_a_speed_error_away_and_one_r
     delta, eps = math.radians(1.5), 0.01
     bias = delta + eps * turned  # what a late start and a fast turntable do to every bearing
     f = np.linspace(902e6, 928e6, 5)
-    s = _terms(turned, bias, np.zeros((5, 5)), f, np.full(5, 1.0))
+    # references read sharply enough that the estimator's prior on the speed does not matter
+    s = _terms(turned, bias, np.zeros((5, 5)), f, np.full(5, 1.0), bearing_info=1e12)
     two = np.array([True, True, False, False, False])
     _, _, b, _ = _calibrated(s, two, params, 0.3)
-    assert np.allclose(b[2:], 0.0, atol=1e-12)
+    assert np.allclose(b[2:], 0.0, atol=1e-8)
     one = np.array([True, False, False, False, False])
     _, _, b, _ = _calibrated(s, one, params, 0.3)
     assert np.allclose(b[2:], eps * (turned[2:] - turned[0]), atol=1e-12)
     # and the references' noise is paid for: more variance than the target's own
+    s = _terms(turned, bias, np.zeros((5, 5)), f, np.full(5, 1.0))
     i_b, _, _, _ = _calibrated(s, two, params, 0.3)
     assert np.all(i_b[2:] < s.bearing[2:])
+    # two references at one bearing cannot see the speed: the prior bounds it, no blow-up
+    same = _terms(np.radians([40.0, 40.0001, 60.0, 90.0, 200.0]), bias, np.zeros((5, 5)), f, np.full(5, 1.0))
+    i_b, _, _, _ = _calibrated(same, two, params, 0.3)
+    from antspin.timing import SPEED_PRIOR_FRAC
+
+    worst = 1 / same.bearing + 1 / (2 * same.bearing[0]) + (SPEED_PRIOR_FRAC * (same.turned_rad - 0.7)) ** 2
+    assert np.all(1 / i_b[2:] <= 1.01 * worst[2:])
 
 
 def test_the_phase_calibration_cancels_a_shared_carrier_error_and_keeps_a_targets_own():

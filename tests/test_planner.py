@@ -182,10 +182,16 @@ def test_a_quick_forecast_of_the_same_layout_is_its_monte_carlo_and_a_moved_one_
     from antspin.planner import moved_antennas, quick
 
     scene, params = _front_shelf(8)
-    base = evaluate(scene, params, worlds=1)
+    far = Tag("E2801160600002040000FA09", "target", np.array([9.0, 0.75, 0.45]), "front")  # never located
+    scene = dataclasses.replace(scene, tags=[*scene.tags, far])
+    base = evaluate(scene, params, worlds=2)
     same = quick(base, scene, params)
     assert same.kind == "quick" and base.kind == "monte-carlo"
-    assert [t.mean_m for t in same.targets] == pytest.approx([t.mean_m for t in base.targets], rel=1e-9)
+    assert [t.mean_m for t in same.targets] == pytest.approx([t.mean_m for t in base.targets], rel=1e-9,
+                                                             nan_ok=True)
+    assert same.mean_m == pytest.approx(base.mean_m, rel=1e-9)  # every (target, world) error, as evaluate
+    lost = next(t for t in same.targets if t.epc == far.epc)
+    assert lost.located == 0 and "not located in any world" in lost.risks
     lower = quick(base, moved_antennas(scene, up_m=-0.5), params)
     assert lower.mean_m != pytest.approx(same.mean_m, rel=0.02)
     # coverage from the layout model: the antenna moved, so did the reads and the margins

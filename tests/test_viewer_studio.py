@@ -283,6 +283,19 @@ def test_implausible_tags_are_boxed_where_estimated_and_counted(studio):
     assert ("/tags/implausible" in studio.nodes) == bool(studio.estimates.implausible_tags)
 
 
+def test_a_reference_moved_during_the_first_forecast_is_forecast_where_it_went(studio):
+    """The first Monte Carlo is of the layout before the move: it becomes the base, is not
+    drawn as the layout's, and the moved layout is forecast after it."""
+    studio.load_scene(SCENES / "dense-shelf.json", seed=1, locate=False)
+    studio.forecast(alternatives=False, wait=False)
+    ref = studio.scene.references[0]
+    target = ref.position_m + [0.0, 0.0, 0.15]
+    studio.move_reference(ref.epc, target)  # while the first forecast runs
+    until(lambda: studio.plan is not None and not studio.forecasting, "the forecasts", timeout_s=300)
+    assert np.allclose(next(r for r in studio.plan.current.references if r.epc == ref.epc).position_m, target)
+    assert studio._drawn_version == studio.layout_version and not studio.quick_shown
+
+
 def test_plan_panel_forecasts_maps_follows_a_drag_and_applies_the_best_layout(studio, page):
     studio.load_scene(SCENES / "dense-shelf.json", seed=1, locate=False)
     page.press("Forecast this layout")

@@ -19,7 +19,8 @@ a reference dragged in the studio (a 100-tag shelf in well under a second). Thre
    - timing: with two references or more in a spin, its start offset and speed error
      (``bearing error = delta + epsilon * angle turned``; `antspin.timing`): the target's
      bearing variance gains ``g^T C g``, ``g = [1, angle turned]``, C the inverse of the
-     references' bearing information on (delta, epsilon). With one, the offset alone, and
+     references' bearing information on (delta, epsilon) plus the estimator's prior on
+     epsilon (``antspin.timing.SPEED_PRIOR_FRAC``). With one, the offset alone, and
      the speed error's spread (``turntable_speed_error_sigma_frac``) acts over the angle
      between them; with none, the start latency's spread as well.
    - phase: each carrier's offset is calibrated on the references, whose distances are
@@ -59,6 +60,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..scene import Scene, Spin, Tag
+from ..timing import SPEED_PRIOR_FRAC
 from .antenna import ReaderPattern
 from .bound import _K, LOBE_HALF_WIDTH_RAD, _plane_basis
 from .channel import build_reflectors, forward_power_dbm, one_way_channel, received_power_dbm
@@ -152,7 +154,8 @@ def spin_terms(scene: Scene, params: SimParams, spin: Spin, pos_m: np.ndarray, a
     p_dec = logistic_probability(received_power_dbm(h, p) - p.rx_sensitivity_dbm, p.rx_ramp_db)
     n_on = (p_on if counted is None else p_on[:, :, counted]).sum(axis=2)  # (J, F)
     rate = Gen2Timing.from_params(p).aggregate_rate_hz(n_on) / np.maximum(n_on, 1.0)
-    per_read = p.read_rate_scale * rate / _active_spins(scene, t_s)[:, None]
+    listening = 1.0 - min(max(p.hop_gap_s, 0.0), p.hop_dwell_s) / p.hop_dwell_s  # no reads in a hop's gap
+    per_read = listening * p.read_rate_scale * rate / _active_spins(scene, t_s)[:, None]
     reads = (np.mean(p_on * p_dec * per_read[:, :, None], axis=1) * (spin.duration_s / n_grid)).T  # (K, J)
 
     v = pos_m - antenna.position_m
@@ -204,8 +207,8 @@ def _calibrated(s: SpinTerms, refs: np.ndarray, params: SimParams, rate_rad_s: f
     eps_sd = params.turntable_speed_error_sigma_frac
     g = _timing_design(s.turned_rad)
     bias_b = s.bearing_bias_rad.copy()
-    if n_seen >= 2 and np.ptp(s.turned_rad[seen]) > 1e-3:
-        fisher = (g[seen] * s.bearing[seen, None]).T @ g[seen]
+    if n_seen >= 2:  # offset and speed error, the speed under the estimator's prior (`antspin.timing`)
+        fisher = (g[seen] * s.bearing[seen, None]).T @ g[seen] + np.diag([0.0, 1.0 / SPEED_PRIOR_FRAC ** 2])
         cov = np.linalg.inv(fisher)
         var_b = var_b + np.einsum("ki,ij,kj->k", g, cov, g)
         fit = cov @ (g[seen] * s.bearing[seen, None]).T @ s.bearing_bias_rad[seen]  # their biases, fitted

@@ -145,31 +145,47 @@ class PlanPanel:
         from antspin.planner import plan
         from antspin.sim import SimParams
 
-        while True:
-            with self.lock:
-                scene, generation, version = self.scene, self.plan_generation, self.layout_version
-                params = self.params if self.params is not None else SimParams()
-            if not self.quick_shown:
-                self.g_plan_text.content = "forecasting… (simulating and locating the layout)"
-            try:
-                got = plan(scene, params, worlds=PLAN_WORLDS, alternatives=alternatives, verify=PLAN_VERIFY)
+        try:
+            while True:
                 with self.lock:
-                    if generation == self.plan_generation and version >= self._drawn_version:
-                        self.plan, self.quick_shown, self._drawn_version = got, False, version
-                        self.draw_plan()
-                        note = "" if self.source == "scene" else (
-                            "\n\n*A recorded capture: forecast in the simulator's nominal world family, not "
-                            "the capture's own physics; Apply is for scenes.*")
-                        self.g_plan_text.content = panel_text(got) + note
-                        self.g_plan_apply.disabled = got.best is got.current or self.source != "scene"
-            except Exception as e:  # noqa: BLE001 - shown to the user
-                self.g_plan_text.content = f"⚠ **{type(e).__name__}**: {e}"
+                    scene, generation, version = self.scene, self.plan_generation, self.layout_version
+                    params = self.params if self.params is not None else SimParams()
+                if not self.quick_shown:
+                    self.g_plan_text.content = "forecasting… (simulating and locating the layout)"
+                try:
+                    got = plan(scene, params, worlds=PLAN_WORLDS, alternatives=alternatives,
+                               verify=PLAN_VERIFY)
+                    with self.lock:
+                        if generation == self.plan_generation:  # still what is open
+                            self._landed(got, version)
+                except Exception as e:  # noqa: BLE001 - shown to the user
+                    self.g_plan_text.content = f"⚠ **{type(e).__name__}**: {e}"
+                with self.lock:
+                    again, self._plan_again = self._plan_again, None
+                    if again is None:
+                        self._plan_thread = None  # with the check, so a request now starts a new one
+                        return
+                    alternatives = again
+        finally:  # whatever ended it, `forecasting` must not stay true
             with self.lock:
-                again, self._plan_again = self._plan_again, None
-                if again is None:
+                if self._plan_thread is threading.current_thread():
                     self._plan_thread = None
-                    return
-                alternatives = again
+
+    def _landed(self, got, version: int) -> None:
+        """A Monte Carlo forecast arrived (under the lock): the base of quick forecasts from
+        now on; drawn if the layout has not moved since it started, else the quick forecast
+        of the layout as it now is follows (the Monte Carlo of it is queued)."""
+        self.plan = got
+        if version != self.layout_version:
+            self._start_quick()
+            return
+        self.quick_shown, self._drawn_version = False, version
+        self.draw_plan()
+        note = "" if self.source == "scene" else (
+            "\n\n*A recorded capture: forecast in the simulator's nominal world family, not "
+            "the capture's own physics; Apply is for scenes.*")
+        self.g_plan_text.content = panel_text(got) + note
+        self.g_plan_apply.disabled = got.best is got.current or self.source != "scene"
 
     def draw_plan(self, layout=None) -> None:
         """``/plan/map``: a square on each target's face, coloured by its predicted error
@@ -199,7 +215,9 @@ class PlanPanel:
                 raise ValueError("Apply moves a scene's references; a recorded capture's were read where "
                                  "they were")
             best = p.best.scene
-            self.scene = dataclasses.replace(self.scene, tags=best.tags, antennas=best.antennas)
+            self.scene = dataclasses.replace(self.scene, tags=best.tags, antennas=best.antennas,
+                                             spins=best.spins)
+            self.layout_version += 1  # a forecast of the layout before is not drawn over it
             self.draw_scene()
             self.g_summary.content = (self._summary_text()
                                       + f"\n\nlayout *{p.best.name}* applied: press *Re-run*")
@@ -223,22 +241,27 @@ class PlanPanel:
         self.g_summary.content = self._summary_text() + f"\n\ndownloaded {name}"
 
     def layout_moved(self) -> None:
-        """A gizmo moved an antenna or a reference: if a forecast is shown, the quick one
-        follows at once (`_quick_loop`) and the Monte Carlo in the background."""
-        if self.plan is None:
-            return
+        """A gizmo moved an antenna or a reference: if a forecast is shown (or running), the
+        quick one follows at once (`_quick_loop`) and the Monte Carlo in the background."""
         with self.lock:
+            if self.plan is None and not self.forecasting:
+                return
             self.layout_version += 1
-            self._quick_pending = True
-            if self._quick_thread is None or not self._quick_thread.is_alive():
-                self._quick_thread = threading.Thread(target=self._quick_loop, daemon=True,
-                                                      name="studio-quick")
-                self._quick_thread.start()
+            if self.plan is not None:
+                self._start_quick()
         self.forecast(alternatives=False, wait=False)
+
+    def _start_quick(self) -> None:
+        """Ask for a quick forecast of the layout as it is (under the lock)."""
+        self._quick_pending = True
+        if self._quick_thread is None or not self._quick_thread.is_alive():
+            self._quick_thread = threading.Thread(target=self._quick_loop, daemon=True,
+                                                  name="studio-quick")
+            self._quick_thread.start()
 
     def quick_forecast(self) -> None:
         """The quick forecast of the open layout from the last Monte Carlo (`antspin.planner.quick`),
-        drawn unless a newer forecast already is."""
+        drawn while the layout is still the one it forecasts and no Monte Carlo of it is drawn."""
         from antspin.planner import quick
         from antspin.sim import SimParams
 
@@ -251,8 +274,10 @@ class PlanPanel:
             return
         got = quick(p.current, scene, params, "moved", "the layout as moved")
         with self.lock:
-            if generation != self.plan_generation or version < self._drawn_version or self.plan is not p:
-                return
+            if generation != self.plan_generation or version != self.layout_version:
+                return  # something newer was opened or moved: its own forecast follows
+            if self._drawn_version == version and not self.quick_shown:
+                return  # the Monte Carlo of this very layout is already drawn
             self.quick_plan, self.quick_shown, self._drawn_version = got, True, version
             self.draw_plan(got)
             self.g_plan_text.content = (
