@@ -206,7 +206,7 @@ class PlanPanel:
                       error_rgb(err, map_top_cm(p)), wxyz=wxyz)
 
     def apply_plan(self) -> None:
-        """Move the references (and antennas) to the recommended layout, and forecast it."""
+        """Move the references, antennas and spins to the recommended layout, and forecast it."""
         with self.lock:
             p = self.plan
             if p is None or p.best is p.current:
