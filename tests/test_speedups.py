@@ -1,7 +1,8 @@
 """The speed-ups change nothing: every method's estimates of the sample captures equal those
 recorded before them (tests/data/estimates-before-speedups.json, written by the code of
 8b3ac0c with full-precision floats; `fused`'s re-recorded when its systematic error took
-Chung et al.'s prior, `antspin.robust.excess_sd_mode`, a change of method, not of speed).
+Chung et al.'s prior, `antspin.robust.excess_sd_mode`, and when its solve began at the best
+height of a scan, `FusedMethod._best_height`: changes of method, not of speed).
 Closed-form steps must agree to 1e-9; the iterative solves (scipy's least_squares stops at
 a relative tolerance of 1e-8) to 1e-6."""
 

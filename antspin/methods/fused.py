@@ -72,6 +72,10 @@ DEFAULT_ONE_WAY_HPBW_DEG = 70.0
 FADE_WEIGHT_DB = 5.0
 #: sd of the plane constraint (m): tight, but keeps the problem smooth.
 PLANE_SD_M = 1e-3
+#: Step of the height scan that starts a solve (`FusedMethod._best_height`), and the largest
+#: |normal z| of a face counted as vertical (its height is free).
+HEIGHT_SCAN_M = 0.02
+VERTICAL_NORMAL_Z = 0.3
 
 
 @dataclass(frozen=True)
@@ -575,6 +579,9 @@ class FusedMethod(Method[FusedState]):
         if np.any(hi <= lo):
             lo, hi = np.full(3, -np.inf), np.full(3, np.inf)
         x0 = np.clip(start, lo + 1e-6, hi - 1e-6)
+        free_height = normal is None or abs(normal[2]) < VERTICAL_NORMAL_Z
+        if free_height and np.isfinite(lo[2]) and np.isfinite(hi[2]):
+            x0[2] = self._best_height(residuals, x0, lo[2], hi[2])
         from scipy.optimize import least_squares  # imported here: it costs half a second to load
 
         sol = least_squares(residuals, x0, bounds=(lo, hi), loss="soft_l1", f_scale=2.0, method="trf")
@@ -602,6 +609,21 @@ class FusedMethod(Method[FusedState]):
             tag.flag("height_clamped", f"z held at the {self.options.branch} branch's bound, the antennas' "
                      "height: the range is too short for the bearing to reach the tag's side of it")
         self._after_solve(tag, obs, p, cov, chi2, dof, state)
+
+    @staticmethod
+    def _best_height(residuals, x0: np.ndarray, z_lo: float, z_hi: float) -> float:
+        """Where the solve starts in height: the least robust cost over the whole span, in
+        `HEIGHT_SCAN_M` steps, at the start's x and y. A bearing fixes x and y well; the height
+        comes from ranges that multipath bends, and the cost can have more than one valley
+        in z, so a local solve from one start may settle in the wrong one."""
+        zs = np.arange(z_lo + 1e-3, z_hi - 1e-3, HEIGHT_SCAN_M)
+        if zs.size < 2:
+            return float(x0[2])
+        costs = []
+        for z in zs:
+            r = residuals(np.array([x0[0], x0[1], z]))
+            costs.append(float(np.sum(np.sqrt(1.0 + r * r / 4.0))))  # soft-L1, f_scale 2, up to constants
+        return float(zs[int(np.argmin(costs))])
 
     def _after_solve(self, tag, obs, p, cov, chi2, dof, state: FusedState) -> None:
         """Per-spin distances at the solution, the diagnostics that need it, the quality."""
