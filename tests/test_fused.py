@@ -345,3 +345,23 @@ def test_crb_is_a_floor_under_the_fused_error(nominal):
     assert all(b is not None and math.isfinite(b) and b > 0 for b in bounds)
     assert all(b < rms for b in bounds)
     assert math.sqrt(np.mean(np.square(bounds))) < rms
+
+
+def test_the_solve_starts_in_the_deepest_height_valley_not_the_nearest():
+    """A range bent by multipath leaves valleys in z at 0.30, 0.70 and 1.10 m, the deepest at
+    0.30 m; the bearing-and-range start puts the tag at 1.0 m, where a local solve settles in
+    the shallow valley at 1.10 m. The scan starts the solve in the deepest."""
+    from scipy.optimize import least_squares
+
+    from antspin.methods.fused import FusedMethod
+
+    def residuals(p):
+        z = p[2]
+        valleys = 100.0 * (z - 0.30) * (z - 0.70) * (z - 1.10)
+        return np.array([valleys, (z - 0.30) / 0.5, p[0] - 0.1, p[1] - 0.75])
+
+    x0 = np.array([0.1, 0.75, 1.0])
+    local = least_squares(residuals, x0, bounds=([-1, -1, 0.0], [1, 1, 1.8]), loss="soft_l1", f_scale=2.0)
+    assert local.x[2] > 0.9  # the trap is real
+    z = FusedMethod._best_height(residuals, x0, 0.0, 1.8)
+    assert abs(z - 0.30) <= 0.02

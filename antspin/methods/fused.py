@@ -29,7 +29,9 @@ Per tag (`FusedMethod.locate_2d` / `locate_3d`, one solver): the bearings of eve
 the phase ranges and the boresight RSSI (through 3.) in one robust nonlinear least
 squares (scipy's ``least_squares``, soft-L1 loss, Triggs et al., "Bundle adjustment - a
 modern synthesis", 2000, §3.1 on robust costs) bounded by the shelf volume; on the tag's
-plane a stiff constraint keeps it there. The position's covariance is the Gauss-Newton
+plane a stiff constraint keeps it there. Where the height is free (3-D, or a vertical
+face) the solve starts at the height of least cost over the whole span: multipath leaves
+more than one valley in z. The position's covariance is the Gauss-Newton
 one scaled by the residuals' Birge ratio. Diagnostics (lobe coverage, sparse or noisy
 lobe, asymmetry, double lobe, carriers rejected, RSSI and phase ranges that disagree,
 references that disagree, a fit that does not close, a wide ellipse) become flags with
