@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import coupling
 from .. import geometry as geo
 from ..capture import Capture
 from ..estimate import SpinEstimate, TagEstimate
@@ -74,6 +75,9 @@ DEFAULT_ONE_WAY_HPBW_DEG = 70.0
 FADE_WEIGHT_DB = 5.0
 #: sd of the plane constraint (m): tight, but keeps the problem smooth.
 PLANE_SD_M = 1e-3
+#: RSSI lost to neighbours (dB) below which no tag is solved again: a tenth of the tags'
+#: own spread about the path-loss line.
+COUPLING_MIN_DB = 0.3
 #: Step of the height scan that starts a solve (`FusedMethod._best_height`), and the largest
 #: |normal z| of a face counted as vertical (its height is free).
 HEIGHT_SCAN_M = 0.02
@@ -88,7 +92,9 @@ class FusedOptions(MethodOptions):
     ``speed_prior_frac``: prior sd of the turntable's speed error. ``tolerance_m``: the 95 %
     radius at which a tag's quality halves (a shelf slot). ``uncertain_m``: the 95 % radius
     beyond which a tag is flagged ``uncertain`` whatever its neighbours (half a metre is no
-    longer a shelf position)."""
+    longer a shelf position). ``coupling``: once every target is placed, the RSSI its close
+    neighbours take from each tag and reference (`antspin.coupling`) enters the path loss,
+    and the targets are solved again."""
 
     min_carriers: int = 5
     max_distance_m: float = 20.0
@@ -96,6 +102,7 @@ class FusedOptions(MethodOptions):
     speed_prior_frac: float = 0.01
     tolerance_m: float = 0.15
     uncertain_m: float = 0.5
+    coupling: bool = True
 
 
 @dataclass
@@ -155,6 +162,12 @@ class FusedState:
     systematic: Systematic
     bounds: tuple[np.ndarray, np.ndarray] | None
     radius95_m: dict[str, float] = field(default_factory=dict)  # filled as targets are placed
+    #: each target's RSSI lost to its neighbours (dB), once the first pass placed them
+    coupling_db: dict[str, float] = field(default_factory=dict)
+    #: what a target's solve needs to run again: its views, plane and flags before it
+    solves: dict[str, tuple] = field(default_factory=dict)
+    capture: Capture | None = None
+    views: dict[str, SpinView] = field(default_factory=dict)
 
 
 def elevation_rad(antenna: Antenna, centre_m: np.ndarray, point_m: np.ndarray) -> float:
@@ -200,7 +213,8 @@ class FusedMethod(Method[FusedState]):
             lobes[sid], calibration[sid] = self._spin(view, capture, peaks)
         pathloss = self._pathloss(views, lobes, calibration, scene)
         systematic = self._systematic(views, lobes, calibration, scene)
-        state = FusedState(lobes, calibration, pathloss, systematic, volume_bounds(scene))
+        state = FusedState(lobes, calibration, pathloss, systematic, volume_bounds(scene), capture=capture,
+                           views=views)
         self._state = state  # the placement hooks take no state: this call's, read back there
         return state
 
@@ -332,7 +346,10 @@ class FusedMethod(Method[FusedState]):
         spread = float(np.sqrt(np.sum(w * (d - mean) ** 2) / np.sum(w))) if d.size > 1 else 0.0
         return mean, se, spread, got
 
-    def _pathloss(self, views, lobes, calibration, scene: Scene) -> PatternPathLoss | None:
+    def _pathloss(self, views, lobes, calibration, scene: Scene, lost_db: dict[str, float] | None = None
+                  ) -> PatternPathLoss | None:
+        """`fit_pattern_pathloss` over every spin's references; ``lost_db``: the RSSI each
+        reference loses to its neighbours (`antspin.coupling`), by EPC."""
         amp, dist, elev, ant = [], [], [], []
         q = None
         for sid, view in views.items():
@@ -344,7 +361,7 @@ class FusedMethod(Method[FusedState]):
                 amp.append(lobes[sid][epc].fit.amplitude_dbm)
                 dist.append(float(np.linalg.norm(ref.position_m - centre)))
                 elev.append(float(pattern_db(np.array(elevation_rad(view.antenna, centre, ref.position_m)),
-                                             cal.shape.q)))
+                                             cal.shape.q)) - (lost_db or {}).get(epc, 0.0))
                 ant.append(view.antenna.id)
         if q is None:
             return None
@@ -533,6 +550,8 @@ class FusedMethod(Method[FusedState]):
 
     def _solve(self, tag: TagEstimate, views: dict[str, SpinView], plane: Plane | None) -> None:
         state: FusedState = self._state
+        state.solves.setdefault(tag.epc, (views, plane, list(tag.flags), dict(tag.reasons)))
+        lost = state.coupling_db.get(tag.epc, 0.0)
         obs = self._observations(tag, views)
         if not obs:
             return
@@ -545,6 +564,8 @@ class FusedMethod(Method[FusedState]):
 
         # what the residuals need that does not depend on the position, looked up once
         terms = []
+        rssi_sd = 1.0 if state.pathloss is None else math.hypot(state.pathloss.sigma_db,
+                                                                coupling.UNCERTAINTY_FRAC * lost)
         for ant, e, pl in obs:
             d = e.details
             ranged = (d["phase_range_m"], d["phase_range_sd_m"], d["phase_range_sd_wide_m"]) \
@@ -562,8 +583,8 @@ class FusedMethod(Method[FusedState]):
                 if ranged is not None:
                     out.append((rng - ranged[0]) / (ranged[2] if wide else ranged[1]))
                 if pl is not None:
-                    pred = pl.predict_dbm(ant.id, rng, elevation_rad(ant, c, p))
-                    out.append((e.peak_rssi_dbm - pred) / pl.sigma_db)
+                    pred = pl.predict_dbm(ant.id, rng, elevation_rad(ant, c, p)) - lost
+                    out.append((e.peak_rssi_dbm - pred) / rssi_sd)
             return np.array(out)
 
         lo, hi = (np.full(3, -np.inf), np.full(3, np.inf)) if state.bounds is None else state.bounds
@@ -610,7 +631,7 @@ class FusedMethod(Method[FusedState]):
         if sol.active_mask[2] != 0 and at_branch:
             tag.flag("height_clamped", f"z held at the {self.options.branch} branch's bound, the antennas' "
                      "height: the range is too short for the bearing to reach the tag's side of it")
-        self._after_solve(tag, obs, p, cov, chi2, dof, state)
+        self._after_solve(tag, obs, p, cov, chi2, dof, state, lost, rssi_sd)
 
     @staticmethod
     def _best_height(residuals, x0: np.ndarray, z_lo: float, z_hi: float) -> float:
@@ -627,7 +648,8 @@ class FusedMethod(Method[FusedState]):
             costs.append(float(np.sum(np.sqrt(1.0 + r * r / 4.0))))  # soft-L1, f_scale 2, up to constants
         return float(zs[int(np.argmin(costs))])
 
-    def _after_solve(self, tag, obs, p, cov, chi2, dof, state: FusedState) -> None:
+    def _after_solve(self, tag, obs, p, cov, chi2, dof, state: FusedState, lost: float = 0.0,
+                     rssi_sd: float = 1.0) -> None:
         """Per-spin distances at the solution, the diagnostics that need it, the quality."""
         for ant, e, pl in obs:
             c = ant.phase_centre_m(e.bearing_rad)
@@ -638,8 +660,8 @@ class FusedMethod(Method[FusedState]):
                          f"{e.details['lobe_top_shift_deg']:+.1f}° when only its top is fitted (multipath or "
                          f"shadowing bends it), {100 * sideways:.0f} cm at the tag")
             if pl is not None:
-                pred = pl.predict_dbm(ant.id, e.distance_m, elevation_rad(ant, c, p))
-                z = (e.peak_rssi_dbm - pred) / pl.sigma_db
+                pred = pl.predict_dbm(ant.id, e.distance_m, elevation_rad(ant, c, p)) - lost
+                z = (e.peak_rssi_dbm - pred) / rssi_sd
                 e.details["rssi_residual_db"] = e.peak_rssi_dbm - pred
                 if "phase_range_m" in e.details and abs(z) > 3.0:
                     tag.flag("ranges_disagree", f"spin {e.spin}: the boresight RSSI is "
@@ -661,10 +683,64 @@ class FusedMethod(Method[FusedState]):
             major = math.sqrt(max(float(np.linalg.eigvalsh(cov)[-1]), 0.0))
             state.radius95_m[tag.epc] = major * (2.45 if dims == 2 else 2.8)  # chi-square 95 % radius
 
+    def _couple(self, tags: list[TagEstimate], state: FusedState) -> None:
+        """The second pass: each tag's RSSI lost to its close neighbours, from where the first
+        pass put the targets and where the references are (`antspin.coupling.rssi_loss_db`);
+        where any tag loses more than `COUPLING_MIN_DB`, the path loss is fitted again with
+        the references' losses and every located target solved again with its own (each
+        from its flags before the first solve)."""
+        scene = state.capture.scene
+        located = [t for t in tags if t.located and t.epc in state.solves]
+        refs = [r for r in scene.references if r.position_m is not None]
+        if len(located) + len(refs) < 2:
+            return
+        everyone = np.array([t.position_m for t in located] + [r.position_m for r in refs]).reshape(-1, 3)
+        lost = coupling.rssi_loss_db(everyone, everyone)
+        # only faces whose tags sit closer than a quarter wavelength: elsewhere the first pass's
+        # scatter would put tags together that are not (tags off a face: no loss counted)
+        faces = [self._face_of(scene, t.epc) for t in located] + [r.plane for r in refs]
+        dense = {pid for pid in set(faces) - {None} if self._face_pitch_m(scene, everyone, faces, pid)
+                 <= coupling.DENSE_PITCH_M}
+        lost = np.where([f in dense for f in faces], lost, 0.0)
+        if float(lost.max()) < COUPLING_MIN_DB:
+            return
+        ref_lost = {r.epc: float(x) for r, x in zip(refs, lost[len(located):], strict=True)}
+        if state.pathloss is not None:
+            state.pathloss = self._pathloss(state.views, state.lobes, state.calibration, scene, ref_lost)
+        for t, x in zip(located, lost[:len(located)], strict=True):
+            views, plane, flags, reasons = state.solves[t.epc]
+            t.flags[:] = flags
+            t.reasons.clear()
+            t.reasons.update(reasons)
+            state.coupling_db[t.epc] = float(x)
+            self._solve(t, views, plane)
+            if t.spins:
+                next(iter(t.spins.values())).details["coupling_loss_db"] = float(x)
+
+    @staticmethod
+    def _face_of(scene: Scene, epc: str) -> str | None:
+        return scene.tag(epc).plane
+
+    @staticmethod
+    def _face_pitch_m(scene: Scene, positions_m: np.ndarray, faces: list, pid: str) -> float:
+        """The grid pitch of the tags on face ``pid`` (`antspin.coupling.grid_pitch_m`), from
+        their positions along the face and up it (or across it, on a horizontal face)."""
+        on = positions_m[[f == pid for f in faces]]
+        normal = scene.plane(pid).normal / np.linalg.norm(scene.plane(pid).normal)
+        along = np.cross(normal, [0.0, 0.0, 1.0])
+        if np.linalg.norm(along) < 1e-6:
+            along = np.array([1.0, 0.0, 0.0])
+        along /= np.linalg.norm(along)
+        up = np.cross(normal, along)
+        return coupling.grid_pitch_m(on @ along, on @ up)
+
     def review(self, tags: list[TagEstimate], state: FusedState) -> None:
         """``uncertain``: a 95 % radius over twice the capture's median (the tag stands out
         from its neighbours) or over ``uncertain_m``; then every located tag's quality, in
-        [0, 1]: ``tol^2 / (tol^2 + r95^2)`` (``tolerance_m``), times 0.7 per flag."""
+        [0, 1]: ``tol^2 / (tol^2 + r95^2)`` (``tolerance_m``), times 0.7 per flag. First, with
+        ``coupling``, the second pass (`_couple`)."""
+        if self.options.coupling:
+            self._couple(tags, state)
         radii = {t.epc: state.radius95_m[t.epc] for t in tags if t.located and t.epc in state.radius95_m}
         median = float(np.median(list(radii.values()))) if radii else math.nan
         tol = self.options.tolerance_m
