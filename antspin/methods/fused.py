@@ -696,9 +696,9 @@ class FusedMethod(Method[FusedState]):
             return
         everyone = np.array([t.position_m for t in located] + [r.position_m for r in refs]).reshape(-1, 3)
         lost = coupling.rssi_loss_db(everyone, everyone)
-        # only faces whose tags sit closer than a quarter wavelength: elsewhere the first pass's
-        # scatter would put tags together that are not (tags off a face: no loss counted)
-        faces = [self._face_of(scene, t.epc) for t in located] + [r.plane for r in refs]
+        # only dense faces (`coupling.DENSE_PITCH_M`): elsewhere the first pass's scatter would
+        # put tags together that are not (tags off a face: no loss counted)
+        faces = [scene.tag(t.epc).plane for t in located] + [r.plane for r in refs]
         dense = {pid for pid in set(faces) - {None} if self._face_pitch_m(scene, everyone, faces, pid)
                  <= coupling.DENSE_PITCH_M}
         lost = np.where([f in dense for f in faces], lost, 0.0)
@@ -716,10 +716,6 @@ class FusedMethod(Method[FusedState]):
             self._solve(t, views, plane)
             if t.spins:
                 next(iter(t.spins.values())).details["coupling_loss_db"] = float(x)
-
-    @staticmethod
-    def _face_of(scene: Scene, epc: str) -> str | None:
-        return scene.tag(epc).plane
 
     @staticmethod
     def _face_pitch_m(scene: Scene, positions_m: np.ndarray, faces: list, pid: str) -> float:
