@@ -148,9 +148,10 @@ def bench_throughput(repeat: int = 3) -> str:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "cap"
-        dt = _best_of(lambda: write_capture(folder, cap), 1)
+        write_capture(folder, cap)
         table = read_floor(folder)
-        floor = _best_of(lambda: _write_floor(table, Path(tmp) / "floor.csv"), 1)
+        dt, floor = _best_with_floor(lambda: write_capture(folder, cap),
+                                     lambda: _write_floor(table, Path(tmp) / "floor.csv"), repeat)
         rows.append(("write capture", dt, n, floor))
         read_csv = partial(read_floor, folder)
         dt, floor = _best_with_floor(lambda: read_capture(folder), read_csv, repeat)
@@ -167,7 +168,7 @@ def bench_throughput(repeat: int = 3) -> str:
         dt, floor = _best_with_floor(lambda: read_capture(folder), partial(read_floor, folder), repeat)
         rows.append((f"load capture, {len(big.reads):,} reads", dt, len(big.reads), floor))
     lines = [f"### Throughput: {len(cap.scene.targets)} tags x 500 reads = {n:,} reads",
-             "", f"Machine: {machine()}. Best of {repeat} (writes: best of 1).", "",
+             "", f"Machine: {machine()}. Best of {repeat} (writes: best of {repeat}).", "",
              "| step | seconds | reads/s | floor s | x floor |", "|---|---:|---:|---:|---:|"]
     lines += [f"| {step} | {dt:.3f} | {k / dt:,.0f} | {fl:.3f} | {dt / fl:.1f} |" for step, dt, k, fl in rows]
     lines += ["", "Floors, timed in turn with each step on the same reads:", "",
