@@ -97,6 +97,15 @@ class Plane:
     def is_vertical(self) -> bool:
         return abs(float(self.normal[2])) < 1e-9
 
+    def frame(self) -> tuple[np.ndarray, np.ndarray]:
+        """Two unit axes in the plane: ``along``, horizontal (z x normal; x on a horizontal
+        plane), and ``up`` = normal x along (up the face on a vertical plane)."""
+        n = np.asarray(self.normal, dtype=float)
+        n = n / np.linalg.norm(n)
+        along = np.cross([0.0, 0.0, 1.0], n)
+        along = along / np.linalg.norm(along) if np.linalg.norm(along) > 1e-9 else np.array([1.0, 0.0, 0.0])
+        return along, np.cross(n, along)
+
 
 @dataclass(frozen=True)
 class Shelf:

@@ -167,7 +167,7 @@ def heat_maps(p, out: Path, stem: str) -> list[Path]:
     import matplotlib.patches
     import matplotlib.pyplot as plt
 
-    from antspin.planner import REFERENCE_INSET_M, _face_extent, _plane_frame
+    from antspin.planner import REFERENCE_INSET_M, _face_extent
 
     out.mkdir(parents=True, exist_ok=True)
     groups: dict[str | None, list] = {}
@@ -176,7 +176,7 @@ def heat_maps(p, out: Path, stem: str) -> list[Path]:
     files = []
     for pid, targets in groups.items():
         if pid is not None:
-            along, up = _plane_frame(p.scene, pid)
+            along, up = p.scene.plane(pid).frame()
             xy = np.array([[t.position_m @ along, t.position_m @ up] for t in targets])
             refs = np.array([[r.position_m @ along, r.position_m @ up] for r in p.current.references
                              if r.plane == pid]).reshape(-1, 2)

@@ -38,10 +38,7 @@ LOBE_HALF_WIDTH_RAD = math.radians(60.0)
 
 
 def _plane_basis(plane: Plane) -> np.ndarray:
-    n = plane.normal / np.linalg.norm(plane.normal)
-    a = np.cross(n, [0.0, 0.0, 1.0])
-    a = a / np.linalg.norm(a) if np.linalg.norm(a) > 1e-9 else np.array([1.0, 0.0, 0.0])
-    return np.column_stack([a, np.cross(n, a)])
+    return np.column_stack(plane.frame())
 
 
 def _two_way_db(pattern: ReaderPattern, direction: np.ndarray, azimuth_rad: np.ndarray, tilt_rad: float
