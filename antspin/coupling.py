@@ -9,8 +9,8 @@ summed over the neighbours and capped; the peak RSSI, a two-way quantity, loses 
 
 On a 6 cm-pitch shelf a tag inside the grid loses about 3 dB more RSSI than a reference at
 its corner: read as path loss, that is a quarter more distance, and a tag put far below
-where it is. `rssi_loss_db` gives each tag's expected loss from where its neighbours are,
-or are estimated to be.
+where it is. `rssi_loss_db` gives each tag's loss from where its neighbours are, or are
+estimated to be.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ UNCERTAINTY_FRAC = 0.5
 #: randomised worlds each (`grid_pitch_m` of `fused`'s first pass), dense-shelf's 6 cm grid
 #: read as 7.0-10.5 cm and paper-2d's 15 cm as 13.9-18.2 cm: the threshold sits between.
 DENSE_PITCH_M = 0.12
-#: Farthest neighbour counted (m): five decay lengths.
+#: Farthest neighbour counted (m): five decay lengths (the Gaussian is then under 0.1 % of its peak).
 REACH_M = 5 * LENGTH_M
 #: The exponential's Gaussian stand-in ``G e^(-s^2 / 2 W^2)``: the same area over a face
 #: (2 pi C L^2) and the measured 2.2 dB at 2 cm, solved for G and W.
@@ -42,24 +42,11 @@ GAUSS_WIDTH_M = 0.0393
 GAUSS_PEAK_DB = LOSS_AT_2CM_DB * math.exp(0.02 / LENGTH_M) * (LENGTH_M / GAUSS_WIDTH_M) ** 2
 
 
-def gain_loss_db(distance_m: np.ndarray) -> np.ndarray:
-    """Antenna gain lost to one neighbour at each distance (dB)."""
-    c = LOSS_AT_2CM_DB * math.exp(0.02 / LENGTH_M)
-    return c * np.exp(-np.asarray(distance_m, dtype=float) / LENGTH_M)
-
-
-def rssi_loss_db(positions_m: np.ndarray, neighbours_m: np.ndarray, sd_m: np.ndarray | None = None,
-                 neighbour_sd_m: np.ndarray | None = None) -> np.ndarray:
+def rssi_loss_db(positions_m: np.ndarray, neighbours_m: np.ndarray) -> np.ndarray:
     """Each position's expected peak-RSSI loss (dB, positive) to the tags at ``neighbours_m``
-    (a position equal to a neighbour's is the tag itself and does not count).
-
-    Where positions are estimates, the loss is its expectation over their uncertainty
-    (``sd_m``, ``neighbour_sd_m``: each one's sd per axis, m): the exponential stands in as a
-    Gaussian of the same area through the measured 2.2 dB at 2 cm (`GAUSS_PEAK_DB`,
-    `GAUSS_WIDTH_M`), which the positions' Gaussian errors widen in closed form. So a
-    sparse grid whose estimates happen to fall close is not taken for a dense one, and a
-    dense grid's loss, which depends on how many tags are near, survives the blur.
-    Neighbours farther than `REACH_M` plus three sds are left out."""
+    (a position equal to a neighbour's is the tag itself and does not count). The exponential
+    is taken as a Gaussian of the same area through the measured 2.2 dB at 2 cm
+    (`GAUSS_PEAK_DB`, `GAUSS_WIDTH_M`); neighbours beyond `REACH_M` are left out."""
     from scipy.spatial import cKDTree  # a tree: a warehouse has tens of thousands of tags
 
     p = np.asarray(positions_m, dtype=float).reshape(-1, 3)
@@ -67,14 +54,10 @@ def rssi_loss_db(positions_m: np.ndarray, neighbours_m: np.ndarray, sd_m: np.nda
     loss = np.zeros(p.shape[0])
     if p.size == 0 or q.size == 0:
         return loss
-    sp = np.zeros(p.shape[0]) if sd_m is None else np.asarray(sd_m, dtype=float)
-    sq = np.zeros(q.shape[0]) if neighbour_sd_m is None else np.asarray(neighbour_sd_m, dtype=float)
-    reach = REACH_M + 3.0 * (float(sp.max()) + float(sq.max()))
-    pairs = cKDTree(p).sparse_distance_matrix(cKDTree(q), reach, output_type="coo_matrix")
+    pairs = cKDTree(p).sparse_distance_matrix(cKDTree(q), REACH_M, output_type="coo_matrix")
     keep = pairs.data > 1e-9
-    i, j, d = pairs.row[keep], pairs.col[keep], pairs.data[keep]
-    w2 = GAUSS_WIDTH_M ** 2 + sp[i] ** 2 + sq[j] ** 2
-    np.add.at(loss, i, GAUSS_PEAK_DB * GAUSS_WIDTH_M ** 2 / w2 * np.exp(-d * d / (2.0 * w2)))
+    d = pairs.data[keep]
+    np.add.at(loss, pairs.row[keep], GAUSS_PEAK_DB * np.exp(-d * d / (2.0 * GAUSS_WIDTH_M ** 2)))
     return 2.0 * np.minimum(loss, MAX_LOSS_DB)
 
 
@@ -95,4 +78,4 @@ def grid_pitch_m(along_m: np.ndarray, up_m: np.ndarray) -> float:
 
 
 __all__ = ["DENSE_PITCH_M", "GAUSS_PEAK_DB", "GAUSS_WIDTH_M", "LENGTH_M", "LOSS_AT_2CM_DB", "MAX_LOSS_DB",
-           "REACH_M", "UNCERTAINTY_FRAC", "gain_loss_db", "grid_pitch_m", "rssi_loss_db"]
+           "REACH_M", "UNCERTAINTY_FRAC", "grid_pitch_m", "rssi_loss_db"]

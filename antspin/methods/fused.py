@@ -166,7 +166,7 @@ class FusedState:
     coupling_db: dict[str, float] = field(default_factory=dict)
     #: what a target's solve needs to run again: its views, plane and flags before it
     solves: dict[str, tuple] = field(default_factory=dict)
-    capture: Capture | None = None
+    scene: Scene | None = None
     views: dict[str, SpinView] = field(default_factory=dict)
 
 
@@ -213,7 +213,7 @@ class FusedMethod(Method[FusedState]):
             lobes[sid], calibration[sid] = self._spin(view, capture, peaks)
         pathloss = self._pathloss(views, lobes, calibration, scene)
         systematic = self._systematic(views, lobes, calibration, scene)
-        state = FusedState(lobes, calibration, pathloss, systematic, volume_bounds(scene), capture=capture,
+        state = FusedState(lobes, calibration, pathloss, systematic, volume_bounds(scene), scene=scene,
                            views=views)
         self._state = state  # the placement hooks take no state: this call's, read back there
         return state
@@ -689,7 +689,7 @@ class FusedMethod(Method[FusedState]):
         where any tag loses more than `COUPLING_MIN_DB`, the path loss is fitted again with
         the references' losses and every located target solved again with its own (each
         from its flags before the first solve)."""
-        scene = state.capture.scene
+        scene = state.scene
         located = [t for t in tags if t.located and t.epc in state.solves]
         refs = [r for r in scene.references if r.position_m is not None]
         if len(located) + len(refs) < 2:
@@ -722,12 +722,7 @@ class FusedMethod(Method[FusedState]):
         """The grid pitch of the tags on face ``pid`` (`antspin.coupling.grid_pitch_m`), from
         their positions along the face and up it (or across it, on a horizontal face)."""
         on = positions_m[[f == pid for f in faces]]
-        normal = scene.plane(pid).normal / np.linalg.norm(scene.plane(pid).normal)
-        along = np.cross(normal, [0.0, 0.0, 1.0])
-        if np.linalg.norm(along) < 1e-6:
-            along = np.array([1.0, 0.0, 0.0])
-        along /= np.linalg.norm(along)
-        up = np.cross(normal, along)
+        along, up = scene.plane(pid).frame()
         return coupling.grid_pitch_m(on @ along, on @ up)
 
     def review(self, tags: list[TagEstimate], state: FusedState) -> None:
