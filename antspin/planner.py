@@ -382,20 +382,12 @@ def risks(scene: Scene, layout: LayoutPlan, params=None) -> None:
 # ---------------------------------------------------------------------------- layouts
 
 
-def _plane_frame(scene: Scene, plane_id: str) -> tuple[np.ndarray, np.ndarray]:
-    n = np.asarray(scene.plane(plane_id).normal, dtype=float)
-    n = n / np.linalg.norm(n)
-    along = np.cross([0.0, 0.0, 1.0], n)
-    along = along / np.linalg.norm(along) if np.linalg.norm(along) > 1e-9 else np.array([1.0, 0.0, 0.0])
-    return along, np.cross(n, along)
-
-
 def _face_extent(scene: Scene, plane_id: str):
     """Where a reference can go on a plane: the face of the shelf that lies on it, inset by
     ``REFERENCE_INSET_M``, else the targets' extent widened by one pitch. ((u0, u1, v0, v1),
     the plane's offset, its along and up axes), or None with fewer than two targets on it."""
-    along, up = _plane_frame(scene, plane_id)
     plane = scene.plane(plane_id)
+    along, up = plane.frame()
     n = np.asarray(plane.normal, dtype=float) / np.linalg.norm(plane.normal)
     base = float(np.asarray(plane.point_m, dtype=float) @ n) * n
     pts = np.array([t.position_m for t in scene.targets if t.plane == plane_id and t.position_m is not None])
@@ -541,14 +533,12 @@ def half_sweeps(scene: Scene, margin_rad: float = math.radians(10.0)) -> Scene |
     them (each antenna must read every tag: 3-D needs two), in the same time (so twice the
     reads per degree); None where they span more than 180° less ``margin_rad`` on each side,
     or a spin already sweeps 180° or less."""
+    pts = np.array([t.position_m for t in scene.tags if t.position_m is not None]).reshape(-1, 3)
     spins = []
     for spin in scene.spins:
-        if spin.sweep_rad <= math.pi + 1e-9:
+        if spin.sweep_rad <= math.pi + 1e-9 or not len(pts):
             return None
         ant = scene.antenna(spin.antenna)
-        pts = np.array([t.position_m for t in scene.tags if t.position_m is not None]).reshape(-1, 3)
-        if not len(pts):
-            return None
         bearings = np.arctan2(pts[:, 1] - ant.position_m[1], pts[:, 0] - ant.position_m[0])
         centre = math.atan2(np.sin(bearings).mean(), np.cos(bearings).mean())
         off = (bearings - centre + math.pi) % (2 * math.pi) - math.pi
@@ -762,13 +752,19 @@ def rank(layout: LayoutPlan) -> tuple[float, float]:
     return (-round(layout.located, 3), layout.mean_m if math.isfinite(layout.mean_m) else math.inf)
 
 
-def _same_layout(a: Scene, b: Scene) -> bool:
-    def key(scene: Scene):
-        refs = sorted((str(r.plane), *np.round(r.position_m, 3)) for r in scene.references)
-        ants = [tuple(np.round(x.position_m, 3)) for x in scene.antennas]
-        spins = [(round(s.start_azimuth_rad, 3), round(s.sweep_rad, 3)) for s in scene.spins]
-        return refs, ants, spins
-    return key(a) == key(b)
+def _layout_key(scene: Scene) -> tuple:
+    """What tells two layouts apart: the references, antennas and spins, to the millimetre
+    and milliradian."""
+    refs = tuple(sorted((str(r.plane), *np.round(r.position_m, 3)) for r in scene.references))
+    ants = tuple(tuple(np.round(x.position_m, 3)) for x in scene.antennas)
+    spins = tuple((round(s.start_azimuth_rad, 3), round(s.sweep_rad, 3)) for s in scene.spins)
+    return refs, ants, spins
+
+
+def same_antennas(a: Scene, b: Scene) -> bool:
+    """Whether layout ``a`` keeps ``b``'s antennas and spins (only its references moved): its
+    nominal capture, coverage and bound are then ``b``'s (`evaluate`'s ``like``)."""
+    return a.antennas is b.antennas and a.spins is b.spins
 
 
 def plan(scene: Scene, params, worlds: int = 2, seed: int = 0, method: str = "fused",
@@ -788,15 +784,16 @@ def plan(scene: Scene, params, worlds: int = 2, seed: int = 0, method: str = "fu
         named = [quick(current, other, params, name, what) for name, what, other in layouts]
         searched = reference_search(scene, params, current) + (antenna_search(scene, params, current)
                                                                 if antennas else [])
+        seen = {_layout_key(scene)}
         for lay in named + searched:  # a layout found twice keeps its name
-            if not any(_same_layout(lay.scene, s.scene) for s in screened) \
-                    and not _same_layout(lay.scene, scene):
+            key = _layout_key(lay.scene)
+            if key not in seen:
+                seen.add(key)
                 screened.append(lay)
         screened.sort(key=rank)
         for lay in screened[:verify]:
-            same_antennas = lay.scene.antennas is scene.antennas and lay.scene.spins is scene.spins
             mc = evaluate(lay.scene, params, worlds, seed, method, lay.name, lay.description,
-                          like=current if same_antennas else None)
+                          like=current if same_antennas(lay.scene, scene) else None)
             mc.quick_m = lay.mean_m
             verified.append(mc)
     verified.sort(key=rank)
@@ -805,4 +802,4 @@ def plan(scene: Scene, params, worlds: int = 2, seed: int = 0, method: str = "fu
 
 __all__ = ["Coverage", "LayoutPlan", "Plan", "TargetPlan", "antenna_layouts", "antenna_search", "coverage",
            "evaluate", "half_sweeps", "model_coverage", "moved_antennas", "plan", "quick",
-           "reference_layouts", "reference_search", "risks", "with_references"]
+           "reference_layouts", "reference_search", "risks", "same_antennas", "with_references"]

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from antspin.capture import scene_to_json
-from antspin.planner import evaluate, plan, quick
+from antspin.planner import evaluate, plan, quick, same_antennas
 from antspin.scene import Tag
 from antspin.sim import load_scene
 
@@ -31,6 +31,14 @@ from . import SCENES
 
 #: The forecast's worlds start here, away from the measured ones (0...).
 FORECAST_SEED = 100
+
+
+def _scenes_with_references():
+    """(name, scene, params) of every bundled scene with references: the planner needs them."""
+    for path in sorted(SCENES.glob("*.json")):
+        scene, params = load_scene(path)
+        if scene.references:
+            yield path.stem, scene, params
 
 
 def bench_plan(seeds: int = 10, worlds: int = 2) -> str:
@@ -41,10 +49,7 @@ def bench_plan(seeds: int = 10, worlds: int = 2) -> str:
             "*Off*: forecast / measured - 1 (the issue asks for ±30 %).", "",
             "| scene | targets | forecast cm | measured cm | off | within 2 standard errors | seconds |",
             "|---|---:|---:|---:|---:|---|---:|"]
-    for path in sorted(SCENES.glob("*.json")):
-        scene, params = load_scene(path)
-        if not scene.references:
-            continue
+    for name, scene, params in _scenes_with_references():
         t0 = time.perf_counter()
         forecast = evaluate(scene, params, worlds=worlds, seed=FORECAST_SEED)
         seconds = time.perf_counter() - t0
@@ -52,7 +57,7 @@ def bench_plan(seeds: int = 10, worlds: int = 2) -> str:
         off = forecast.mean_m / measured.mean_m - 1
         both = math.hypot(forecast.spread_m, measured.spread_m)
         ok = "yes" if abs(forecast.mean_m - measured.mean_m) <= 2 * both else "no"
-        cells = [path.stem, str(len(scene.targets)),
+        cells = [name, str(len(scene.targets)),
                  f"{100 * forecast.mean_m:.1f} ± {100 * forecast.spread_m:.1f}",
                  f"{100 * measured.mean_m:.1f} ± {100 * measured.spread_m:.1f}", f"{100 * off:+.0f} %", ok,
                  f"{seconds:.1f}"]
@@ -75,22 +80,19 @@ def search_rows(seeds: int = 6, worlds: int = 2) -> list[str]:
             "| scene | layout | quick change | verified change | measured change | agrees | plan seconds |",
             "|---|---|---:|---:|---:|---|---:|"]
     agree, total = 0, 0
-    for path in sorted(SCENES.glob("*.json")):
-        scene, params = load_scene(path)
-        if not scene.references:
-            continue
+    for name, scene, params in _scenes_with_references():
         t0 = time.perf_counter()
         p = plan(scene, params, worlds=worlds, seed=FORECAST_SEED)
         seconds = time.perf_counter() - t0
         base = evaluate(scene, params, worlds=seeds, seed=0)
         for lay in p.alternatives:
-            same = lay.scene.antennas is scene.antennas and lay.scene.spins is scene.spins
-            got = evaluate(lay.scene, params, worlds=seeds, seed=0, like=base if same else None)
+            got = evaluate(lay.scene, params, worlds=seeds, seed=0,
+                           like=base if same_antennas(lay.scene, scene) else None)
             q, v, m = (x / ref - 1 for x, ref in ((lay.quick_m, p.current.mean_m),
                                                    (lay.mean_m, p.current.mean_m), (got.mean_m, base.mean_m)))
             ok = (q < 0) == (m < 0)
             agree, total = agree + ok, total + 1
-            rows.append(f"| {path.stem} | {lay.name} | {100 * q:+.0f} % | {100 * v:+.0f} % | "
+            rows.append(f"| {name} | {lay.name} | {100 * q:+.0f} % | {100 * v:+.0f} % | "
                         f"{100 * m:+.0f} % | {'yes' if ok else 'no'} | {seconds:.1f} |")
     rows += ["", f"The quick forecast had the measured change's sign for {agree} of {total} verified "
              "layouts."]
