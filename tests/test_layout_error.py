@@ -6,34 +6,24 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.optimize import least_squares
+from shelves import front_shelf
 
 from antspin.scene import Tag
-from antspin.sim import load_scene, simulate
+from antspin.sim import simulate
 from antspin.sim.bound import rms_bound_m
 from antspin.sim.channel import build_reflectors, one_way_channel
 from antspin.sim.layout_error import _K, LayoutModel, SpinTerms, _calibrated, layout_errors, spin_terms
 from antspin.sim.simulate import _default_axis
 
-ROOT = Path(__file__).resolve().parents[1]
-PAPER_2D = ROOT / "assets" / "scenes" / "paper-2d.json"
-
-
-def _front_shelf(n_targets: int = 12):
-    scene, params = load_scene(PAPER_2D)
-    targets = [t for t in scene.targets if t.plane == "front"][:n_targets]
-    refs = [t for t in scene.references if t.plane == "front"]
-    return dataclasses.replace(scene, tags=refs + targets, planes=[scene.plane("front")]), params
-
 
 def test_the_expected_floor_matches_the_bound_of_simulated_captures():
     """Expected reads instead of drawn ones: the floor is the capture's bound, plus the
     calibration's share (the references' noise), so a little above it, never below by much."""
-    scene, params = _front_shelf()
+    scene, params = front_shelf()
     errors = layout_errors(scene, params)
     ratios = []
     for seed in (0, 1):
@@ -48,7 +38,7 @@ def test_no_reflector_no_bias_and_a_side_wall_biases_the_bearing_as_a_fit_to_the
     """The Gauss-Newton step of the model (module docstring, 3) against the vertex of a
     least-squares fit of the free-space pattern, with an offset per carrier, to the
     noiseless lobe of the world with a wall beside the antenna."""
-    scene, params = _front_shelf(6)
+    scene, params = front_shelf(6)
     bare = params.replace(floor_gamma=0.0, reflectors=[])
     terms = LayoutModel(scene, bare).spins[0][1]
     assert np.allclose(terms.bearing_bias_rad, 0.0, atol=1e-9)
@@ -94,7 +84,7 @@ def _terms(turned_rad, bias_rad, phase_error_rad, carriers_hz, distance_m, beari
 
 
 def test_the_timing_calibration_takes_an_offset_and_a_speed_error_away_and_one_reference_only_the_offset():
-    scene, params = _front_shelf(2)
+    scene, params = front_shelf(2)
     turned = np.radians([40.0, 120.0, 60.0, 90.0, 200.0])
     delta, eps = math.radians(1.5), 0.01
     bias = delta + eps * turned  # what a late start and a fast turntable do to every bearing
@@ -121,7 +111,7 @@ def test_the_timing_calibration_takes_an_offset_and_a_speed_error_away_and_one_r
 
 
 def test_the_phase_calibration_cancels_a_shared_carrier_error_and_keeps_a_targets_own():
-    scene, params = _front_shelf(2)
+    scene, params = front_shelf(2)
     f = np.linspace(902e6, 928e6, 5)
     shared = np.array([0.3, -1.2, 2.0, 0.4, -0.7])  # each carrier's own error, at every tag
     extra_m = 0.04  # one target's phase behaves as if 4 cm farther
@@ -138,7 +128,7 @@ def test_the_phase_calibration_cancels_a_shared_carrier_error_and_keeps_a_target
 def test_references_at_one_height_mid_face_are_forecast_worse_than_at_the_corners():
     """Shen §6.4's diagonal finding, from the layout model alone: every placement of the
     pair on the face's 3 x 3 grid, from one model."""
-    scene, params = _front_shelf()
+    scene, params = front_shelf()
     from antspin.planner import _reference_candidates
 
     cand = _reference_candidates(scene)["front"][0]
@@ -161,7 +151,7 @@ def test_references_at_one_height_mid_face_are_forecast_worse_than_at_the_corner
 
 
 def test_coverage_of_the_model_is_the_simulators():
-    scene, params = _front_shelf(6)
+    scene, params = front_shelf(6)
     model = LayoutModel(scene, params)
     s = model.spins[0][1]
     cap = simulate(scene, params, seed=0)

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from shelves import PAPER_2D, front_shelf
 
 from antspin.methods import get_method
 from antspin.planner import antenna_layouts, evaluate, reference_layouts
@@ -18,22 +19,13 @@ from antspin.sim.family import draw_world
 from app.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
-PAPER_2D = ROOT / "assets" / "scenes" / "paper-2d.json"
-
-
-def _front_shelf(n_targets: int = 12):
-    """paper-2d's front shelf alone: its two diagonal references and ``n_targets`` targets."""
-    scene, params = load_scene(PAPER_2D)
-    targets = [t for t in scene.targets if t.plane == "front"][:n_targets]
-    refs = [t for t in scene.references if t.plane == "front"]
-    return dataclasses.replace(scene, tags=refs + targets, planes=[scene.plane("front")]), params
 
 
 def test_forecast_agrees_with_a_monte_carlo_on_other_worlds_within_their_noise():
     """The forecast (3 worlds) against 6 worlds it never drew: the worlds' means spread by
     about 40 % of their mean here, so the two agree to their combined standard error (twice
     it), not to a fixed share; a forecast of the nominal world (about 5 cm) would not."""
-    scene, params = _front_shelf()
+    scene, params = front_shelf()
     forecast = evaluate(scene, params, worlds=3, seed=0)
     means = []
     for seed in range(50, 56):
@@ -48,7 +40,7 @@ def test_forecast_agrees_with_a_monte_carlo_on_other_worlds_within_their_noise()
 def test_a_diagonal_reference_pair_beats_an_adjacent_one_as_shen_found():
     """Shen §6.4 with the paper's method: references at one height leave its path loss blind
     to height; the planner says so, and forecasts the diagonal pair better."""
-    scene, params = _front_shelf()
+    scene, params = front_shelf()
     layouts = {name: other for name, _, other in reference_layouts(scene)}
     diagonal = evaluate(layouts["diagonal /"], params, worlds=2, method="paper")
     adjacent = evaluate(layouts["bottom pair"], params, worlds=2, method="paper")
@@ -63,7 +55,7 @@ def test_a_diagonal_reference_pair_beats_an_adjacent_one_as_shen_found():
 
 
 def test_risks_name_the_unpowered_the_crowded_and_the_grazing():
-    scene, params = _front_shelf(6)
+    scene, params = front_shelf(6)
     far = Tag("E2801160600002040000FA01", "target", np.array([9.0, 0.75, 0.45]), "front")
     first = scene.targets[0]
     twin = dataclasses.replace(first, epc="E2801160600002040000FA02",
@@ -84,7 +76,7 @@ def test_risks_name_the_beams_edge_and_a_spin_that_reads_too_few_references():
     """Shen's near side of the U-shape: a tag steeply below the antenna, weakly powered; a tag
     level with the antenna, whose height only its range gives; and a reference out of reach
     leaves the spin one to correct its timing with."""
-    scene, params = _front_shelf(6)
+    scene, params = front_shelf(6)
     under = Tag("E2801160600002040000FA03", "target", np.array([0.0, 0.35, 0.05]), "front")
     level = Tag("E2801160600002040000FA04", "target", np.array([0.1, 0.75, 1.2]), "front")
     lost = dataclasses.replace(scene.references[1], position_m=np.array([6.0, 0.75, 0.85]))
@@ -181,7 +173,7 @@ def test_layouts_survive_odd_scenes_new_references_get_unique_epcs():
 def test_a_quick_forecast_of_the_same_layout_is_its_monte_carlo_and_a_moved_one_follows_the_physics():
     from antspin.planner import moved_antennas, quick
 
-    scene, params = _front_shelf(8)
+    scene, params = front_shelf(8)
     far = Tag("E2801160600002040000FA09", "target", np.array([9.0, 0.75, 0.45]), "front")  # never located
     scene = dataclasses.replace(scene, tags=[*scene.tags, far])
     base = evaluate(scene, params, worlds=2)
@@ -221,7 +213,7 @@ def test_plan_searches_by_quick_forecast_and_verifies_the_best_by_monte_carlo():
     from antspin.planner import plan
     from app.plan import summary
 
-    scene, params = _front_shelf(6)
+    scene, params = front_shelf(6)
     p = plan(scene, params, worlds=1, verify=1)
     assert len(p.screened) > 30 and all(lay.kind == "quick" for lay in p.screened)
     assert [lay.mean_m for lay in p.screened] == sorted(lay.mean_m for lay in p.screened)
