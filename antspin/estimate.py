@@ -56,9 +56,9 @@ FLAGS = {
     "phase_multipath": "many carriers' phases lie off the range line: multipath near the tag",
     "phase_uncalibrated": "no reference to calibrate the carriers' phase offsets; one offset assumed",
     "ranges_disagree": "the boresight RSSI and the phase range disagree beyond their errors",
-    "references_disagree": "the references, located as targets, miss their positions beyond their fits",
     "fit_inconsistent": "the spins' bearings and ranges do not meet at one point",
-    "uncertain": "the 95 % error radius is over twice the median of the capture's tags, or over half a metre",
+    "uncertain": "the 95 % error radius is over twice the median of the capture's tags, or over half a "
+                 "metre where the capture's median is within it",
     # Raised on located tags by the plausibility check every method ends with
     # (`antspin.plausibility`); the position is kept where it was estimated.
     "below_floor": "the position is below the floor, where no tag can be",
@@ -66,6 +66,13 @@ FLAGS = {
                       "and antennas the capture describes",
     "height_clamped": "the height was forced, not measured: a too-short distance left the tag at "
                       "the antenna's height or the nearest point, or a fit stopped at its height bound",
+}
+
+#: Warnings about a whole capture, not one tag (`Estimates.warnings`): they hold for every
+#: tag alike, so a tag's flags stay for what singles it out.
+WARNINGS = {
+    "references_disagree": "the references, located as targets, miss their positions beyond their fits",
+    "positions_uncertain": "the median 95 % error radius of the capture's tags is over half a metre",
 }
 
 #: The flags that say a located tag's position is impossible or not measured: the tag is
@@ -161,6 +168,8 @@ class Estimates:
     tags: list[TagEstimate]
     references: list[TagEstimate] = field(default_factory=list)
     options: dict[str, Any] = field(default_factory=dict)
+    #: warnings about the whole capture (`WARNINGS` code -> specific reason)
+    warnings: dict[str, str] = field(default_factory=dict)
 
     def tag(self, epc: str) -> TagEstimate:
         return next(t for t in self.tags if t.epc == epc)
@@ -220,10 +229,13 @@ class Estimates:
                 doc["error_m"] = _num(t.error_m)
             return doc
 
-        return _finite({"format": FORMAT, "version": VERSION, "method": self.method,
-                        "tags": [tag_doc(t) for t in self.tags],
-                        "references": [tag_doc(t) for t in self.references],
-                        "summary": self.summary(), "options": self.options})
+        doc = {"format": FORMAT, "version": VERSION, "method": self.method,
+               "tags": [tag_doc(t) for t in self.tags],
+               "references": [tag_doc(t) for t in self.references],
+               "summary": self.summary(), "options": self.options}
+        if self.warnings:
+            doc["warnings"] = dict(self.warnings)
+        return _finite(doc)
 
     def json_text(self) -> str:
         """The estimates document (`to_json`) as `write_json` writes it."""

@@ -49,7 +49,7 @@ def format_table(est: Estimates) -> str:
     bearing and a distance column per spin (``A1 bearing deg``, ``A1 dist cm``, then the
     next spin's), so every cell holds one value and the columns line up however many spins
     there are. Each column is as wide as its widest cell."""
-    from app.viewer.model import summary_line
+    from app.viewer.model import summary_line, warning_lines
 
     spins = list(dict.fromkeys(sid for t in est.tags for sid in t.spins))
     header = ["EPC", "plane", "x cm", "y cm", "z cm", *(f"{sid} bearing deg" for sid in spins),
@@ -72,6 +72,7 @@ def format_table(est: Estimates) -> str:
 
     out = [line(header), line(["-" * w for w in widths])] + [line(r) for r in rows]
     out += ["", summary_line(est, sep="; ", max_error=True)]
+    out += [f"  warning: {w}" for w in warning_lines(est)]
     failed = [t for t in est.tags if not t.located]
     for t in failed:
         out.append(f"  {t.epc}: " + "; ".join(t.reasons[f] for f in t.flags))

@@ -365,3 +365,19 @@ def test_the_solve_starts_in_the_deepest_height_valley_not_the_nearest():
     assert local.x[2] > 0.9  # the trap is real
     z = FusedMethod._best_height(residuals, x0, 0.0, 1.8)
     assert abs(z - 0.30) <= 0.02
+
+
+def test_what_holds_for_every_tag_is_a_capture_warning_not_a_flag_on_each(nominal):
+    """A reference whose position in the scene is 40 cm off: its neighbours locate it far from
+    where the scene says, which says nothing about one target more than another, so the
+    capture is warned (in the estimates document too) and no tag is flagged for it."""
+    cap, _, est = nominal
+    assert est.warnings == {} and "warnings" not in est.to_json()
+    ref = cap.scene.references[0]
+    moved = dataclasses.replace(ref, position_m=ref.position_m + np.array([0.4, 0.0, 0.0]))
+    scene = dataclasses.replace(cap.scene, tags=[moved if t.epc == ref.epc else t for t in cap.scene.tags])
+    bad = get_method("fused").locate(dataclasses.replace(cap, scene=scene))
+    assert "references_disagree" in bad.warnings and "check their positions" in bad.warnings["references_disagree"]
+    assert bad.to_json()["warnings"] == bad.warnings
+    assert all(t.located for t in bad.tags)
+    assert not any("references_disagree" in t.flags for t in bad.tags)

@@ -8,7 +8,8 @@
    bearing and distance in that spin (a `SpinEstimate`), flags raised on the tag;
 3. places every target (`Method.place`): ``not_read`` when no spin read it, else
    `Method.locate_2d` on the tag's plane or `Method.locate_3d`;
-4. lets the method compare the placed targets with each other (`Method.review`);
+4. lets the method compare the placed targets with each other (`Method.review`) and say
+   what holds for the whole capture (`Method.capture_warnings`);
 5. for methods that report their references (``reports_references``), calls
    `Method.observe_reference` for every reference and spin that read it;
 
@@ -148,7 +149,7 @@ class Method(ABC, Generic[State]):
                     if ref.epc in view.reads:
                         est.spins[sid] = self.observe_reference(ref, view, state)
                 references.append(est)
-        return Estimates(self.name, tags, references, self.options_dict())
+        return Estimates(self.name, tags, references, self.options_dict(), self.capture_warnings(state))
 
     def place(self, tag: TagEstimate, target: Tag, scene: Scene, views: dict[str, SpinView]) -> None:
         """From per-spin bearings and distances to a position: on the tag's plane in 2-D,
@@ -192,6 +193,11 @@ class Method(ABC, Generic[State]):
     def review(self, tags: list[TagEstimate], state: State) -> None:
         """Hook: after every target is placed, compare them with each other (flag the ones
         that stand out); default: nothing."""
+
+    def capture_warnings(self, state: State) -> dict[str, str]:
+        """Hook: warnings about the whole capture (`antspin.estimate.WARNINGS` code -> reason),
+        after `review`; default: none."""
+        return {}
 
     def observe_reference(self, ref: Tag, view: SpinView, state: State) -> SpinEstimate:
         """Hook, called when ``reports_references``: reference ``ref`` in one spin that read

@@ -34,8 +34,9 @@ face) the solve starts at the height of least cost over the whole span: multipat
 more than one valley in z. The position's covariance is the Gauss-Newton
 one scaled by the residuals' Birge ratio. Diagnostics (lobe coverage, sparse or noisy
 lobe, asymmetry, double lobe, carriers rejected, RSSI and phase ranges that disagree,
-references that disagree, a fit that does not close, a wide ellipse) become flags with
-reasons, and a quality score in [0, 1].
+a fit that does not close, a wide ellipse) become flags with reasons, and a quality score
+in [0, 1]; what holds for every tag (references that disagree, a capture whose median
+ellipse is wide) is a warning on the capture, not a flag on each tag.
 """
 
 from __future__ import annotations
@@ -92,7 +93,8 @@ class FusedOptions(MethodOptions):
     ``speed_prior_frac``: prior sd of the turntable's speed error. ``tolerance_m``: the 95 %
     radius at which a tag's quality halves (a shelf slot). ``uncertain_m``: the 95 % radius
     beyond which a tag is flagged ``uncertain`` whatever its neighbours (half a metre is no
-    longer a shelf position). ``coupling``: once every target is placed, the RSSI its close
+    longer a shelf position), and the capture warned ``positions_uncertain`` where the
+    median tag is beyond it. ``coupling``: once every target is placed, the RSSI its close
     neighbours take from each tag and reference (`antspin.coupling`) enters the path loss,
     and the targets are solved again."""
 
@@ -168,6 +170,8 @@ class FusedState:
     solves: dict[str, tuple] = field(default_factory=dict)
     scene: Scene | None = None
     views: dict[str, SpinView] = field(default_factory=dict)
+    #: warnings about the whole capture (`antspin.estimate.WARNINGS`), raised in `review`
+    warnings: dict[str, str] = field(default_factory=dict)
 
 
 def elevation_rad(antenna: Antenna, centre_m: np.ndarray, point_m: np.ndarray) -> float:
@@ -667,12 +671,6 @@ class FusedMethod(Method[FusedState]):
                     tag.flag("ranges_disagree", f"spin {e.spin}: the boresight RSSI is "
                              f"{e.peak_rssi_dbm - pred:+.1f} dB off what path loss predicts at the phase "
                              f"range {e.details['phase_range_m']:.2f} m")
-        sysm = state.systematic
-        if sysm.bearings and (sysm.bearing_sd_rad > math.radians(3.0) or sysm.range_sd_m > 0.3):
-            tag.flag("references_disagree", "located as targets, the references scatter "
-                     f"{math.degrees(sysm.bearing_sd_rad):.1f}° in bearing and "
-                     f"{100 * sysm.range_sd_m:.0f} cm in phase range beyond their fits: check their "
-                     "positions in the scene")
         from scipy.special import chdtrc  # the chi-square survival function; scipy.stats loads slowly
 
         if dof > 0 and chdtrc(dof, chi2) < 0.01:
@@ -717,6 +715,9 @@ class FusedMethod(Method[FusedState]):
             if t.spins:
                 next(iter(t.spins.values())).details["coupling_loss_db"] = float(x)
 
+    def capture_warnings(self, state: FusedState) -> dict[str, str]:
+        return dict(state.warnings)
+
     @staticmethod
     def _face_pitch_m(scene: Scene, positions_m: np.ndarray, faces: list, pid: str) -> float:
         """The grid pitch of the tags on face ``pid`` (`antspin.coupling.grid_pitch_m`), from
@@ -727,13 +728,27 @@ class FusedMethod(Method[FusedState]):
 
     def review(self, tags: list[TagEstimate], state: FusedState) -> None:
         """``uncertain``: a 95 % radius over twice the capture's median (the tag stands out
-        from its neighbours) or over ``uncertain_m``; then every located tag's quality, in
-        [0, 1]: ``tol^2 / (tol^2 + r95^2)`` (``tolerance_m``), times 0.7 per flag. First, with
-        ``coupling``, the second pass (`_couple`)."""
+        from its neighbours) or over ``uncertain_m`` where the median is within it; what
+        holds for every tag is a capture warning instead (references that disagree, a median
+        radius over ``uncertain_m``), so a flag singles a tag out. Then every located tag's
+        quality, in [0, 1]: ``tol^2 / (tol^2 + r95^2)`` (``tolerance_m``), times 0.7 per flag.
+        First, with ``coupling``, the second pass (`_couple`)."""
         if self.options.coupling:
             self._couple(tags, state)
+        sysm = state.systematic
+        if sysm.bearings and (sysm.bearing_sd_rad > math.radians(3.0) or sysm.range_sd_m > 0.3):
+            state.warnings["references_disagree"] = (
+                "located as targets, the references scatter "
+                f"{math.degrees(sysm.bearing_sd_rad):.1f}° in bearing and {100 * sysm.range_sd_m:.0f} cm in "
+                "phase range beyond their fits: check their positions in the scene (every tag's "
+                "covariance counts this scatter)")
         radii = {t.epc: state.radius95_m[t.epc] for t in tags if t.located and t.epc in state.radius95_m}
         median = float(np.median(list(radii.values()))) if radii else math.nan
+        limit = self.options.uncertain_m
+        if median > limit:
+            state.warnings["positions_uncertain"] = (
+                f"the tags' median 95 % error radius is {100 * median:.0f} cm, over {100 * limit:.0f} cm: "
+                "positions here are good to a shelf region, not a slot")
         tol = self.options.tolerance_m
         for t in tags:
             if not t.located:
@@ -742,9 +757,8 @@ class FusedMethod(Method[FusedState]):
             if math.isfinite(r95) and r95 > 2.0 * median:
                 t.flag("uncertain", f"95 % error radius {100 * r95:.0f} cm, more than twice the capture's "
                        f"median {100 * median:.0f} cm")
-            elif math.isfinite(r95) and r95 > self.options.uncertain_m:
-                t.flag("uncertain", f"95 % error radius {100 * r95:.0f} cm, more than "
-                       f"{100 * self.options.uncertain_m:.0f} cm")
+            elif math.isfinite(r95) and r95 > limit >= median:
+                t.flag("uncertain", f"95 % error radius {100 * r95:.0f} cm, more than {100 * limit:.0f} cm")
             warn = [f for f in t.flags if f != "phase_uncalibrated"]
             base = 1.0 if not math.isfinite(r95) else tol * tol / (tol * tol + r95 * r95)
             t.quality = round(base * 0.7 ** len(warn), 3)

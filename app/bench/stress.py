@@ -77,8 +77,12 @@ class StressErrors(Errors):
     # per located target: its error, whether it carries a flag, its CRB (RMS m; NaN: unbounded)
     flagged: list[tuple[float, bool]] = dataclasses.field(default_factory=list)
     bound_m: list[tuple[float, float]] = dataclasses.field(default_factory=list)  # (error, bound)
+    captures: int = 0
+    warned: int = 0  # captures with a warning about the whole capture (not a tag's flag)
 
     def add_flags_and_bounds(self, est, bounds: dict[str, float]) -> None:
+        self.captures += 1
+        self.warned += bool(est.warnings)
         for t in est.tags:
             if t.located and t.error_m is not None:
                 self.flagged.append((t.error_m, bool(t.flags)))
@@ -207,20 +211,22 @@ def stress_markdown(result: dict[tuple[str, str], dict[str, StressErrors]], seed
     lines += ["", f"{heading}# Flags and the bound", "",
               "*Flags*: of the located targets, the share carrying any flag; *recall*: of those whose "
               "error exceeds 3× the scene's median, the share flagged (aim ≥ 80 %); *missed*: of the "
-              "unflagged, the share whose error exceeds it (aim < 5 %). *Bound*: the Cramér–Rao bound "
+              "unflagged, the share whose error exceeds it (aim < 5 %). *Warned*: the captures with a "
+              "warning that holds for all their tags (references that disagree, a wide median ellipse; "
+              "`Estimates.warnings`), which no tag's flags count. *Bound*: the Cramér–Rao bound "
               "of each target's position under the simulator's noise model (`antspin.sim.bound`: an "
               "idealised receiver, no multipath), RMS over the located targets, beside the RMS error "
               "achieved; *efficiency* = bound / error (1 is the best an unbiased estimator can do).", "",
-              "| scene | method | world | flags | recall | missed | RMS error cm | RMS bound cm | "
+              "| scene | method | world | flags | recall | missed | warned | RMS error cm | RMS bound cm | "
               "efficiency |",
-              "|---|---|---|---:|---:|---:|---:|---:|---:|"]
+              "|---|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     for (s, m), per in result.items():
         for w in ("nominal", "randomised"):
             e = per[w]
             fs = e.flag_scores()
             err, bound, eff = e.efficiency()
             lines.append(f"| {s} | `{m}` | {w} | {_pct(fs['flagged'])} | {_pct(fs['recall'])} "
-                         f"({fs['bad']}) | {_pct(fs['missed'])} | {_cm(err)} | {_cm(bound)} | "
+                         f"({fs['bad']}) | {_pct(fs['missed'])} | {e.warned}/{e.captures} | {_cm(err)} | {_cm(bound)} | "
                          f"{'–' if not math.isfinite(eff) else f'{eff:.2f}'} |")
     bearing = {w: stats(result[("paper-2d", "paper")][w].bearing_deg)
                for w in ("nominal", "randomised")} if ("paper-2d", "paper") in result else None

@@ -360,6 +360,11 @@ def summary_line(estimates: Estimates, sep: str = " · ", max_error: bool = Fals
     return out
 
 
+def warning_lines(estimates: Estimates) -> list[str]:
+    """The capture's warnings (`Estimates.warnings`), one 'code: reason' line each."""
+    return [f"{code}: {why}" for code, why in estimates.warnings.items()]
+
+
 def worst_tag(estimates: Estimates) -> TagEstimate | None:
     """The tag a reviewer looks at first: the largest error, else the first flagged, else the first."""
     if not estimates.tags:

@@ -175,7 +175,8 @@ class Studio(DataPanel, MethodPanel, LayersPanel, EditPanel, PlanPanel, TagPanel
         head = f"**{name}** · {what} · method **{self.estimates.method}**"
         n_reads = len(self.capture.reads) if self.capture is not None else 0
         body = model.summary_line(self.estimates) if self.estimates.tags else "locating…"
-        return f"{head}\n\n{'spinning… ' if live else ''}{n_reads:,} reads · {body}"
+        warn = "".join(f"\n\n⚠ {w}" for w in model.warning_lines(self.estimates))
+        return f"{head}\n\n{'spinning… ' if live else ''}{n_reads:,} reads · {body}{warn}"
 
     def _summary(self, live: bool = False) -> None:
         self.g_summary.content = self._summary_text(live)
