@@ -96,6 +96,22 @@ def excess_sd(resid, formal, sources: int, nondegenerate: bool = False) -> tuple
     return math.sqrt(max(0.0, float(np.mean(r * r - f * f)))), widen
 
 
+def excess_sd_predictive(resid, formal, sources: int) -> tuple[float, float]:
+    """The error the fits cannot see, twice: ``tau``, the penalised mode of `excess_sd_mode`,
+    for a solve's weights (never 0, so a fit is never trusted to see every error); and
+    ``wide``, for a new unit's covariance: the moment estimate (``tau`` where the moments
+    give 0) times t_{k-1}(0.975) / 1.96 (`excess_sd`). Student's t is the predictive of a
+    variance estimated by moments from ``sources`` units; the prior already keeps the
+    mode wide when they are few, so widening the mode counted that uncertainty twice (on
+    four references the 95 % ellipses held 99 % of the errors). (0, 0) with fewer than
+    two sources."""
+    if len(resid) == 0 or sources < 2:
+        return 0.0, 0.0
+    moments, widen = excess_sd(resid, formal, sources)
+    tau = excess_sd_mode(np.asarray(resid, dtype=float), np.asarray(formal, dtype=float))
+    return tau, (moments if moments > 0 else tau) * widen
+
+
 def excess_sd_mode(resid: np.ndarray, formal: np.ndarray) -> float:
     """The random-effects sd ``tau`` of residuals ``r_i ~ N(0, s_i^2 + tau^2)``: the mode of
     its likelihood times a Gamma(2, 0) prior on ``tau`` (Chung et al., "A nondegenerate
@@ -112,5 +128,6 @@ def excess_sd_mode(resid: np.ndarray, formal: np.ndarray) -> float:
     return float(tau[int(np.argmax(loglik))])
 
 
-__all__ = ["HUBER_K", "correlation_inflation", "excess_sd", "excess_sd_mode", "huber_weights", "mad_sigma",
-           "masked_correlation_inflation", "masked_mad_sigma", "median", "median_rows"]
+__all__ = ["HUBER_K", "correlation_inflation", "excess_sd", "excess_sd_mode", "excess_sd_predictive",
+           "huber_weights", "mad_sigma", "masked_correlation_inflation", "masked_mad_sigma", "median",
+           "median_rows"]

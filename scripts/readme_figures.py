@@ -295,12 +295,14 @@ def section_stress(r: Reports) -> str:
                + ". Nominal: "
                + "; ".join(f"{s} {f['recall']}, {f['missed']} ({f['flags']})"
                            for s, f in nominal_flags.items())
-               + ". The randomised aims are met by flagging most targets: there `uncertain` (a 95 % radius "
-               "over half a metre, or over twice the capture's median) is honest about positions that are "
-               "not good to a shelf slot, rather than picking out the few outliers. In the nominal worlds, "
-               "where few tags are flagged, the diagnostics (lobe coverage, scatter, asymmetry, carriers "
-               "off the phase line, RSSI against phase, a fit that does not close) miss most of the "
-               "largest errors: multipath that leaves the lobe and the phase line smooth."),
+               + ". A flag singles a tag out: what holds for every tag of a capture (references that "
+               "disagree, a median 95 % radius over half a metre) is one warning on the capture "
+               "(`Estimates.warnings`), not a flag on each tag; randomised captures warned: "
+               + ", ".join(f"{s} {f['warned']}" for s, f in flags.items())
+               + ". Where the flags miss a large error, the diagnostics (lobe coverage, scatter, asymmetry, "
+               "distortion, carriers off the phase line, RSSI against phase, a fit that does not close, a "
+               "wide ellipse) saw nothing wrong: multipath that leaves the lobe and the phase line smooth "
+               "but bends them together."),
         bullet("**Efficiency** (Cramér–Rao bound / RMS error, randomised): "
                + ", ".join(f"{s} {v}" for s, v in eff.items()) + ". The bound assumes no multipath and "
                "known carrier offsets, timing and pattern; the gap is mostly multipath on the phase "

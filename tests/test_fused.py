@@ -25,7 +25,7 @@ from antspin.phase_ranging import (
     carrier_phases,
     phase_range,
 )
-from antspin.robust import excess_sd, excess_sd_mode
+from antspin.robust import excess_sd, excess_sd_mode, excess_sd_predictive
 from antspin.rotation import wrap_pi
 from antspin.sim import load_scene, simulate
 from antspin.sim.bound import rms_bound_m
@@ -377,7 +377,22 @@ def test_what_holds_for_every_tag_is_a_capture_warning_not_a_flag_on_each(nomina
     moved = dataclasses.replace(ref, position_m=ref.position_m + np.array([0.4, 0.0, 0.0]))
     scene = dataclasses.replace(cap.scene, tags=[moved if t.epc == ref.epc else t for t in cap.scene.tags])
     bad = get_method("fused").locate(dataclasses.replace(cap, scene=scene))
-    assert "references_disagree" in bad.warnings and "check their positions" in bad.warnings["references_disagree"]
+    assert "check their positions" in bad.warnings["references_disagree"]
     assert bad.to_json()["warnings"] == bad.warnings
     assert all(t.located for t in bad.tags)
     assert not any("references_disagree" in t.flags for t in bad.tags)
+
+
+def test_the_covariance_widens_the_moment_estimate_by_students_t_the_weights_take_the_mode():
+    """Residuals wider than their sds: the weights' sd is the penalised mode, the
+    covariance's the moment estimate times t_{k-1}(0.975) / 1.96; where the moments give 0
+    the mode is widened instead, so no covariance claims the fits see every error."""
+    s = np.full(4, 0.5)
+    wide_r = np.array([1.5, -1.5, 1.5, -1.5])
+    tau, wide = excess_sd_predictive(wide_r, s, 4)
+    assert tau == pytest.approx(excess_sd_mode(wide_r, s))
+    assert wide == pytest.approx(math.sqrt(1.5 ** 2 - 0.5 ** 2) * 3.182 / 1.96, rel=1e-3)
+    narrow = np.array([0.5, -0.5, 0.5, -0.5])
+    tau, wide = excess_sd_predictive(narrow, s, 4)
+    assert tau > 0 and wide == pytest.approx(tau * 3.182 / 1.96, rel=1e-3)
+    assert excess_sd_predictive(narrow[:1], s[:1], 1) == (0.0, 0.0)

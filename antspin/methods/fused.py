@@ -21,9 +21,10 @@ per capture (`FusedMethod.prepare`), for every spin:
 5. **Honest uncertainty**: every reference is located as if it were a target against
    the others (leave one out); the scatter beyond what the fits explain is added to every
    target's variance (`Systematic`: a random-effects estimate, kept off zero by Chung et
-   al.'s prior, since two to eight references cannot show that nothing is left). The solve weighs by that
-   estimate; the covariance it reports widens it by Student's t for the few references
-   it rests on, so two references do not buy the confidence of twenty.
+   al.'s prior, since two to eight references cannot show that nothing is left). The solve
+   weighs by that estimate; the covariance it reports takes the moment estimate widened
+   by Student's t for the few references it rests on (`excess_sd_predictive`), so two
+   references do not buy the confidence of twenty.
 
 Per tag (`FusedMethod.locate_2d` / `locate_3d`, one solver): the bearings of every spin,
 the phase ranges and the boresight RSSI (through 3.) in one robust nonlinear least
@@ -61,7 +62,7 @@ from ..phase_ranging import (
     phase_ranges,
 )
 from ..plausibility import shelf_corners
-from ..robust import excess_sd
+from ..robust import excess_sd_predictive
 from ..rotation import wrap_pi
 from ..scene import Antenna, Plane, Scene, Tag
 from ..timing import SpinTiming, fit_timing
@@ -140,15 +141,14 @@ class SpinCalibration:
 
 @dataclass(frozen=True)
 class Systematic:
-    """Error the fits cannot see, measured on the references (leave one out): the variance
-    of their bearing and range residuals beyond their formal variances (a random-effects
-    estimate, `antspin.robust.excess_sd_mode`), and the factor that widens it for the
-    covariance (`antspin.robust.excess_sd`)."""
+    """Error the fits cannot see, measured on the references (leave one out): the sd of
+    their bearing and range residuals beyond their formal sds, for the solve's weights,
+    and the wider one for the covariance (`antspin.robust.excess_sd_predictive`)."""
 
     bearing_sd_rad: float = 0.0
     range_sd_m: float = 0.0
-    bearing_widen: float = 1.0
-    range_widen: float = 1.0
+    bearing_wide_sd_rad: float = 0.0
+    range_wide_sd_m: float = 0.0
     bearings: int = 0
     ranges: int = 0
 
@@ -390,13 +390,14 @@ class FusedMethod(Method[FusedState]):
                     r_res.append(got[0] - reference_distance(view.antenna, r))
                     r_sd.append(got[1])
                     ranged.add((sid, r.epc))
-        b, bw = excess_sd(b_res, b_sd, len(b_res), nondegenerate=True)
-        r, rw = excess_sd(r_res, r_sd, len(ranged), nondegenerate=True)
+        b, bw = excess_sd_predictive(b_res, b_sd, len(b_res))
+        r, rw = excess_sd_predictive(r_res, r_sd, len(ranged))
         # a reference left out is ranged against k - 1 others, a target against all k: its
         # share of the references' own errors is smaller by (1 + 1/k) / (1 + 1/(k - 1))
         k = max((len(calibration[sid].references) for sid in views), default=0)
         if k >= 2:
-            r *= math.sqrt((1 + 1 / k) / (1 + 1 / (k - 1)))
+            share = math.sqrt((1 + 1 / k) / (1 + 1 / (k - 1)))
+            r, rw = r * share, rw * share
         return Systematic(b, r, bw, rw, len(b_res), len(r_res))
 
     # -------------------------------------------------------------------- per spin
@@ -418,8 +419,7 @@ class FusedMethod(Method[FusedState]):
         formal2 = lobe.se_rad ** 2 + se_timing ** 2
         sysm = state.systematic
         bearing_sd = math.sqrt(formal2 + sysm.bearing_sd_rad ** 2)
-        est.details["bearing_sd_wide_deg"] = math.degrees(math.sqrt(formal2 + (sysm.bearing_sd_rad
-                                                                               * sysm.bearing_widen) ** 2))
+        est.details["bearing_sd_wide_deg"] = math.degrees(math.sqrt(formal2 + sysm.bearing_wide_sd_rad ** 2))
         est.bearing_rad = float(wrap_pi(bearing))
         est.peak_rssi_dbm = fit.amplitude_dbm
         est.peak_t_s = float(view.rotation.time_at_progress(lobe.progress_rad))
@@ -455,8 +455,7 @@ class FusedMethod(Method[FusedState]):
             distance, se, spread, ranges = got
             formal2 = se ** 2 + spread ** 2
             sd = math.sqrt(formal2 + sysm.range_sd_m ** 2)
-            wide = sysm.range_sd_m * sysm.range_widen
-            est.details["phase_range_sd_wide_m"] = math.sqrt(formal2 + wide ** 2)
+            est.details["phase_range_sd_wide_m"] = math.sqrt(formal2 + sysm.range_wide_sd_m ** 2)
             rejected = sorted({f for g in ranges for f in g.rejected})
             carriers = max(g.carriers for g in ranges)
             est.details.update(phase_range_m=distance, phase_range_sd_m=sd, phase_carriers=carriers,
