@@ -197,13 +197,23 @@ def phase_ranges(target: CarrierPhases, offsets: list[CarrierOffsets], max_dista
     cw = np.ones(f_all.size) if carrier_weight is None else np.asarray(carrier_weight, dtype=float)
     w0 = np.where(have, cw[None, :] / sd ** 2, 0.0)
     # coherent search on the doubled phases, 2 psi = 2 k f d + const, blind to pi (the power
-    # does not depend on where f is measured from)
-    grid = np.arange(min_distance_m, max_distance_m + 1e-9, 0.05)
+    # does not depend on where f is measured from), up to its first alias
+    grid = np.arange(min_distance_m, min(max_distance_m, unambiguous_range_m(f_all)) + 1e-9, 0.05)
     z = w0 * np.exp(2j * psi)
     power = np.abs(np.exp(-2j * k * np.outer(grid, f_all - f_all.mean())) @ z.T)
     fits = iter(_line_fits(f_all, have, x, psi, sd, w0, grid[np.argmax(power, axis=0)], min_carriers,
                            min_distance_m, max_distance_m))
     return [next(fits) if use else None for use in ok]
+
+
+def unambiguous_range_m(f_hz: np.ndarray) -> float:
+    """How far the doubled phases of carriers ``f_hz`` range before they repeat: c / (4 g),
+    g the largest step every spacing is a multiple of (to 1 kHz; readers hop on a 100 kHz
+    raster or finer, so hundreds of metres; two carriers 4.75 MHz apart, 15.8 m)."""
+    khz = np.unique(np.round(np.asarray(f_hz, dtype=float) / 1e3).astype(np.int64))
+    if khz.size < 2:
+        return math.inf
+    return SPEED_OF_LIGHT_M_S / (4 * 1e3 * float(np.gcd.reduce(np.diff(khz))))
 
 
 def _line_fits(f: np.ndarray, have: np.ndarray, x: np.ndarray, psi: np.ndarray, sd: np.ndarray,
@@ -255,4 +265,4 @@ def _line_fits(f: np.ndarray, have: np.ndarray, x: np.ndarray, psi: np.ndarray, 
 
 __all__ = ["CarrierOffsets", "CarrierPhases", "PhaseRange", "ROUND_TRIP_RAD_PER_HZ_M", "SPEED_OF_LIGHT_M_S",
            "calibrate_carriers", "carrier_phases", "phase_range",
-           "phase_ranges"]
+           "phase_ranges", "unambiguous_range_m"]

@@ -198,7 +198,8 @@ def section_accuracy(r: Reports) -> str:
              "`reports/accuracy.md` (\"Position error (cm)\", with the papers' own figures from its "
              "*paper* columns) and of `reports/stress.md` (\"Randomised physics\"). *Bound*: the RMS "
              "Cramér–Rao bound of the targets' positions beside `fused`'s RMS error (`reports/stress.md`, "
-             "\"Flags and the bound\"). Ours is in bold where it beats `paper` in the same world."),
+             "\"Flags and the bound\"). Ours is in bold where it beats the scene's baseline (`paper`; "
+             "`wang` in wang-room) in the same world."),
         "",
         "| scene | `paper` n | `paper` r | `wang` n | `wang` r | **`fused` (ours)** n | **ours** r "
         "| bound n / r (ours RMS) | reported in the paper |",
@@ -216,9 +217,10 @@ def section_accuracy(r: Reports) -> str:
             n = (num(nominal["mean"]), num(nominal["p90"]))
             mean, _, p90 = parts(randomised["position mean / median / p90 cm"])
             cells += [f"{n[0]:.1f} / {n[1]:.1f}", f"{mean:.1f} / {p90:.1f}"]
-        if cells[4] not in ("no references", "–") and cells[0] not in ("no references", "–"):
+        b = 0 if base == "paper" else 2  # ours is compared with the scene's baseline
+        if cells[4] not in ("no references", "–") and cells[b] not in ("no references", "–"):
             for k in (4, 5):
-                if num(cells[k]) < num(cells[k - 4]):
+                if num(cells[k]) < num(cells[k - 4 + b]):
                     cells[k] = f"**{cells[k]}**"
         bn, br = _bound_row(r, scene, OURS, "nominal"), _bound_row(r, scene, OURS, "randomised")
         if bn["RMS bound cm"] == "–":
@@ -372,6 +374,19 @@ def section_baselines(r: Reports) -> str:
                f"range is meaningless: {min(ranges) / 100:.1f}–{max(ranges) / 100:.1f} m mean distance "
                f"error on {', '.join(hopping)} (`reports/accuracy.md`, \"Distance error (cm)\")."),
     ]
+    ours, ours_r = r.accuracy.row(POSITION, "wang-room", OURS), _stress_row(r, "wang-room", OURS)
+    if ours["mean"] != "–":
+        wang_r = parts(_stress_row(r, "wang-room", "wang")["position mean / median / p90 cm"])[0]
+        lines.append(bullet(
+            "**Without references `fused` takes Wang's own case**: one offset for all carriers (the "
+            "dual-frequency phase slope, ranged only up to the carriers' first alias) and each tag at the "
+            "antenna's height, flagged `height_clamped` because it is not measured: "
+            f"{num(ours['mean']):.1f} cm mean in wang-room against `wang`'s {num(wang['mean']):.1f} cm, "
+            f"{parts(ours_r['position mean / median / p90 cm'])[0]:.1f} cm against {wang_r:.1f} cm "
+            "randomised "
+            "(`reports/accuracy.md`, \"Position error (cm)\"; `reports/stress.md`). The whole-lobe bearing "
+            f"({num(r.accuracy.row(BEARING, 'wang-room', OURS)['mean']):.2f}° mean against "
+            f"{num(wang_bearing['mean']):.2f}°) does most of it."))
     return "\n".join(lines) + "\n"
 
 

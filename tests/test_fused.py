@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
+import antspin
 from antspin.lobe import LobeShape, calibrate_shape, fit_lobe, pattern_db
 from antspin.methods import get_method
 from antspin.pathloss import PatternPathLoss, fit_pattern_pathloss
@@ -24,6 +25,7 @@ from antspin.phase_ranging import (
     calibrate_carriers,
     carrier_phases,
     phase_range,
+    unambiguous_range_m,
 )
 from antspin.robust import excess_sd, excess_sd_mode, excess_sd_predictive
 from antspin.rotation import wrap_pi
@@ -396,3 +398,29 @@ def test_the_covariance_widens_the_moment_estimate_by_students_t_the_weights_tak
     tau, wide = excess_sd_predictive(narrow, s, 4)
     assert tau > 0 and wide == pytest.approx(tau * 3.182 / 1.96, rel=1e-3)
     assert excess_sd_predictive(narrow[:1], s[:1], 1) == (0.0, 0.0)
+
+
+def test_doubled_phases_range_only_up_to_their_first_alias():
+    """c / (4 g): two carriers 4.75 MHz apart repeat every 15.8 m, so a tag at 3 m is not
+    also ranged at 18.8 m; a 500 kHz hop raster reaches 150 m; one carrier has no slope."""
+    assert unambiguous_range_m(np.array([840.125e6, 844.875e6])) == pytest.approx(15.78, abs=0.01)
+    assert unambiguous_range_m(902.75e6 + 0.5e6 * np.arange(50)) == pytest.approx(149.9, abs=0.1)
+    assert unambiguous_range_m(np.array([915e6])) == math.inf
+
+
+def test_without_references_from_one_antenna_fused_takes_wangs_case():
+    """Wang's room: no reference, one antenna, two carriers. Ranged by the dual-frequency
+    phase slope with one offset assumed for all carriers, each tag is put at the antenna's
+    height as Wang §IV does, and says so (``height_clamped``: not measured)."""
+    cap = antspin.read_capture(ROOT / "captures" / "wang-room-sample")
+    assert not cap.scene.references and len({a.id for a in cap.scene.antennas}) == 1
+    est = get_method("fused").locate(cap)
+    wang = get_method("wang").locate(cap)
+    z = cap.scene.antennas[0].position_m[2]
+    assert all(t.located for t in est.tags)
+    for t in est.tags:
+        assert {"height_clamped", "phase_uncalibrated"} <= set(t.flags)
+        assert "Wang §IV" in t.reasons["height_clamped"]
+        assert t.position_m[2] == pytest.approx(z, abs=0.01)
+    mean = np.mean([t.error_m for t in est.tags])
+    assert mean < np.mean([t.error_m for t in wang.tags if t.located])

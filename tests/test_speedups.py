@@ -3,7 +3,8 @@ recorded before them (tests/data/estimates-before-speedups.json, written by the 
 8b3ac0c with full-precision floats; `fused`'s re-recorded when its systematic error took
 Chung et al.'s prior, `antspin.robust.excess_sd_mode`, and when its solve began at the best
 height of a scan, `FusedMethod._best_height`; its flags when the covariance took the moment
-estimate, `antspin.robust.excess_sd_predictive`: changes of method, not of speed).
+estimate, `antspin.robust.excess_sd_predictive`; its wang-room estimates when it took Wang §IV's
+case, `FusedMethod.locate_3d`: changes of method, not of speed).
 Closed-form steps must agree to 1e-9; the iterative solves (scipy's least_squares stops at
 a relative tolerance of 1e-8) to 1e-6."""
 

@@ -89,7 +89,9 @@ VERTICAL_NORMAL_Z = 0.3
 @dataclass(frozen=True)
 class FusedOptions(MethodOptions):
     """``peaks``, ``branch``: as `MethodOptions`. ``min_carriers``: calibrated carriers a
-    phase range needs. ``max_distance_m``: the farthest a passive tag is ranged.
+    phase range needs; ``min_carriers_uncalibrated``: carriers it needs where no reference
+    calibrates them and one offset is assumed for all (two: Wang's dual-frequency range).
+    ``max_distance_m``: the farthest a passive tag is ranged.
     ``phase_lobe_deg``: half-width of the lobe whose reads give a tag's phases.
     ``speed_prior_frac``: prior sd of the turntable's speed error. ``tolerance_m``: the 95 %
     radius at which a tag's quality halves (a shelf slot). ``uncertain_m``: the 95 % radius
@@ -100,6 +102,7 @@ class FusedOptions(MethodOptions):
     and the targets are solved again."""
 
     min_carriers: int = 5
+    min_carriers_uncalibrated: int = 2
     max_distance_m: float = 20.0
     phase_lobe_deg: float = 30.0
     speed_prior_frac: float = 0.01
@@ -325,11 +328,11 @@ class FusedMethod(Method[FusedState]):
         return out
 
     def _range(self, phases: CarrierPhases | None, offsets: dict[str, CarrierOffsets],
-               exclude: str | None = None, fit: LobeFit | None = None
+               exclude: str | None = None, fit: LobeFit | None = None, min_carriers: int | None = None
                ) -> tuple[float, float, float, list[PhaseRange]] | None:
         """A tag's phase range against every reference's offsets (`phase_range`), combined by
         inverse variance: (distance, its se, the references' spread, the ranges); None when
-        no reference gives one."""
+        no reference gives one. ``min_carriers``: default the option's."""
         if phases is None or not phases.carriers:
             return None
         weight = None
@@ -339,7 +342,8 @@ class FusedMethod(Method[FusedState]):
             a = np.array([fit.carrier_offsets_db.get(f / 1e6, 0.0) for f in phases.f_hz])
             weight = 10 ** (np.clip(a, -12.0, 0.0) / FADE_WEIGHT_DB)
         got = phase_ranges(phases, [off for epc, off in offsets.items() if epc != exclude],
-                           self.options.max_distance_m, self.options.min_carriers, carrier_weight=weight)
+                           self.options.max_distance_m, min_carriers or self.options.min_carriers,
+                           carrier_weight=weight)
         got = [g for g in got if g is not None]
         if not got:
             return None
@@ -447,7 +451,8 @@ class FusedMethod(Method[FusedState]):
                      "lobe width")
         # phase range: against each reference's carrier offsets, or one common offset without any
         offsets = cal.offsets if cal.references else {"": CarrierOffsets.assume_common()}
-        got = self._range(lobe.phases, offsets, fit=fit)
+        got = self._range(lobe.phases, offsets, fit=fit, min_carriers=None if cal.references
+                          else self.options.min_carriers_uncalibrated)
         if got is not None and not cal.references:
             tag.flag("phase_uncalibrated", f"spin {sid}: no reference to calibrate the carriers' phase "
                      "offsets; the reader is taken to have one offset for all")
@@ -495,12 +500,25 @@ class FusedMethod(Method[FusedState]):
         self._solve(tag, views, plane)
 
     def locate_3d(self, tag: TagEstimate, views: dict[str, SpinView]) -> None:
-        """The joint solve in 3-D: two antenna positions at least."""
+        """The joint solve in 3-D: two antenna positions at least. From one, without
+        references (so no path loss to say the height) but with a phase range: Wang §IV's
+        case, the tag at the antenna's height (flagged ``height_clamped``: not measured)."""
         used = {views[sid].antenna.id for sid, e in tag.spins.items() if e.bearing_rad is not None}
-        if len(used) < 2:
-            tag.flag("needs_two_antennas", f"usable spins from {len(used)} antenna position(s)")
+        if len(used) >= 2:
+            self._solve(tag, views, None)
             return
-        self._solve(tag, views, None)
+        ranged = [views[sid].antenna for sid, e in tag.spins.items()
+                  if e.bearing_rad is not None and "phase_range_m" in e.details]
+        if len(used) == 1 and ranged and self._state.pathloss is None:
+            z = float(ranged[0].position_m[2])
+            level = Plane("antenna height", np.array([0.0, 0.0, z]), np.array([0.0, 0.0, 1.0]))
+            self._solve(tag, views, level)
+            if tag.located:
+                tag.flag("height_clamped", f"one antenna position and no reference: z = {100 * z:.0f} cm, "
+                         "the antenna's height, as Wang §IV takes it; give the tag a plane, or spin from a "
+                         "second position, to measure it")
+            return
+        tag.flag("needs_two_antennas", f"usable spins from {len(used)} antenna position(s)")
 
     def _observations(self, tag: TagEstimate, views: dict[str, SpinView]):
         state: FusedState = self._state

@@ -226,7 +226,8 @@ def stress_markdown(result: dict[tuple[str, str], dict[str, StressErrors]], seed
             fs = e.flag_scores()
             err, bound, eff = e.efficiency()
             lines.append(f"| {s} | `{m}` | {w} | {_pct(fs['flagged'])} | {_pct(fs['recall'])} "
-                         f"({fs['bad']}) | {_pct(fs['missed'])} | {e.warned}/{e.captures} | {_cm(err)} | {_cm(bound)} | "
+                         f"({fs['bad']}) | {_pct(fs['missed'])} | {e.warned}/{e.captures} | {_cm(err)} | "
+                         f"{_cm(bound)} | "
                          f"{'–' if not math.isfinite(eff) else f'{eff:.2f}'} |")
     bearing = {w: stats(result[("paper-2d", "paper")][w].bearing_deg)
                for w in ("nominal", "randomised")} if ("paper-2d", "paper") in result else None
