@@ -73,6 +73,8 @@ FLAGS = {
 WARNINGS = {
     "references_disagree": "the references, located as targets, miss their positions beyond their fits",
     "positions_uncertain": "the median 95 % error radius of the capture's tags is over half a metre",
+    "errors_unmeasured": "no spin read two references: nothing measured the errors the fits cannot see, "
+                         "so no covariance is given",
 }
 
 #: The flags that say a located tag's position is impossible or not measured: the tag is

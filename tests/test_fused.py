@@ -411,7 +411,9 @@ def test_doubled_phases_range_only_up_to_their_first_alias():
 def test_without_references_from_one_antenna_fused_takes_wangs_case():
     """Wang's room: no reference, one antenna, two carriers. Ranged by the dual-frequency
     phase slope with one offset assumed for all carriers, each tag is put at the antenna's
-    height as Wang §IV does, and says so (``height_clamped``: not measured)."""
+    height as Wang §IV does, and says so (``height_clamped``: not measured). Nothing measures
+    its systematic error, so it gives no ellipse rather than one that would hold a fifth of
+    the errors (the formal one did on wang-room), and warns the capture why."""
     cap = antspin.read_capture(ROOT / "captures" / "wang-room-sample")
     assert not cap.scene.references and len({a.id for a in cap.scene.antennas}) == 1
     est = get_method("fused").locate(cap)
@@ -422,5 +424,7 @@ def test_without_references_from_one_antenna_fused_takes_wangs_case():
         assert {"height_clamped", "phase_uncalibrated"} <= set(t.flags)
         assert "Wang §IV" in t.reasons["height_clamped"]
         assert t.position_m[2] == pytest.approx(z, abs=0.01)
+        assert t.covariance_m2 is None and t.quality is None
+    assert "errors_unmeasured" in est.warnings
     mean = np.mean([t.error_m for t in est.tags])
     assert mean < np.mean([t.error_m for t in wang.tags if t.located])

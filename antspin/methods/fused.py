@@ -647,6 +647,8 @@ class FusedMethod(Method[FusedState]):
         if cov is not None and normal is not None:
             proj = np.eye(3) - np.outer(normal, normal)
             cov = proj @ cov @ proj
+        if not state.systematic.bearings:
+            cov = None  # nothing measured the errors the fits cannot see: no ellipse, rather than a false one
         tag.covariance_m2 = cov
         at_branch = abs(p[2] - (min(heights) if self.options.branch == "below" else max(heights))) < 1e-3
         if sol.active_mask[2] != 0 and at_branch:
@@ -766,9 +768,16 @@ class FusedMethod(Method[FusedState]):
             state.warnings["positions_uncertain"] = (
                 f"the tags' median 95 % error radius is {100 * median:.0f} cm, over {100 * limit:.0f} cm: "
                 "positions here are good to a shelf region, not a slot")
+        unmeasured = not state.systematic.bearings
+        if unmeasured and any(t.located for t in tags):
+            state.warnings["errors_unmeasured"] = (
+                "no spin read two references, so nothing measured the errors the fits cannot see (squint, "
+                "start latency, multipath): no covariance or quality is given; add references to get them")
         tol = self.options.tolerance_m
         for t in tags:
             if not t.located:
+                continue
+            if unmeasured:
                 continue
             r95 = radii.get(t.epc, math.nan)
             if math.isfinite(r95) and r95 > 2.0 * median:
