@@ -289,7 +289,11 @@ def section_stress(r: Reports) -> str:
                + "; ".join(ratios) + ". "
                + ("Every target is met." if not misses else "Missed: " + "; ".join(misses) + ".")),
         bullet("**Covariances on the family**: the 95 % ellipse holds "
-               + ", ".join(f"{s} {v:.1f} %" for s, v in inside.items()) + " of `fused`'s errors."),
+               + ", ".join(f"{s} {v:.1f} %" for s, v in inside.items()) + " of `fused`'s errors (aim "
+               "90–98 %" + ("" if all(90 <= v <= 98 for v in inside.values()) else "; missed on "
+                           + ", ".join(s for s, v in inside.items() if not 90 <= v <= 98))
+               + "). Without two references in a spin (wang-room) nothing measures the errors the fits "
+               "cannot see, and `fused` gives no ellipse rather than a false one."),
         bullet("**Flags** (of targets whose error exceeds 3× the scene's median, the share flagged; of "
                "unflagged targets, the share exceeding it; aims ≥ 80 % and < 5 %; then the share of targets "
                "flagged). Randomised: "
@@ -297,6 +301,9 @@ def section_stress(r: Reports) -> str:
                + ". Nominal: "
                + "; ".join(f"{s} {f['recall']}, {f['missed']} ({f['flags']})"
                            for s, f in nominal_flags.items())
+               + ". Recall missed in the randomised worlds: "
+               + (", ".join(f"{s} ({f['recall']})" for s, f in flags.items()
+                            if f["recall"][0].isdigit() and num(f["recall"]) < 80) or "none")
                + ". A flag singles a tag out: what holds for every tag of a capture (references that "
                "disagree, a median 95 % radius over half a metre) is one warning on the capture "
                "(`Estimates.warnings`), not a flag on each tag; randomised captures warned: "

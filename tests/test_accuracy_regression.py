@@ -2,7 +2,7 @@
 worse than `reports/accuracy.md` says it is.
 
 For every scene of ``assets/scenes`` and its default methods (`paper` and ours,
-`fused`, where the scene has references; `wang` on wang-room: the README's
+`fused`, where the scene has references; `wang` and `fused` on wang-room: the README's
 "Accuracy" table), the scene is simulated in its own (nominal) world with fixed seeds and
 located by the function ``antspin bench accuracy`` uses (``app.bench.accuracy.run``), one
 seed at a time. Against that method's rows of the report's nominal tables it asserts:
@@ -31,6 +31,7 @@ committed code (test's mean / report's mean + band):
 | paper-3d | `paper` | 0-9 | 48.9 / 48.9 + 6.2 | 29.6 / 29.6 + 3.5 | 1.18 / 1.18 + 0.16 |
 | paper-3d | `fused` | 0-9 | 7.1 / 7.1 + 0.9 | 4.6 / 4.6 + 0.7 | 0.15 / 0.15 + 0.06 |
 | wang-room | `wang` | 0-9 | 71.5 / 71.5 + 19.8 | 28.2 / 28.2 + 4.5 | 9.50 / 9.50 + 3.07 |
+| wang-room | `fused` | 0-9 | 27.4 / 27.4 + 2.6 | 21.8 / 21.8 + 1.6 | 2.08 / 2.08 + 0.56 |
 
 What it caught when `multichannel` was ours (checked by patching the methods in a
 throw-away pytest plugin): +5 cm on every spin's distance failed courier-room and
@@ -58,7 +59,7 @@ from app.bench.accuracy import SCENES, run
 REPORT = Path(__file__).resolve().parents[1] / "reports" / "accuracy.md"
 
 #: methods per scene (the README's accuracy table); seeds per scene (the report's are 0-9)
-METHODS = {"wang-room": ("wang",)}
+METHODS = {"wang-room": ("wang", "fused")}
 DEFAULT_METHODS = ("paper", "fused")
 SEEDS = {"courier-room": 5, "paper-2d": 5}
 DEFAULT_SEEDS = 10
