@@ -240,8 +240,21 @@ class Estimates:
         return _finite(doc)
 
     def json_text(self) -> str:
-        """The estimates document (`to_json`) as `write_json` writes it."""
-        return json.dumps(self.to_json(), indent=1, allow_nan=False) + "\n"
+        """The estimates document (`to_json`) as `write_json` writes it: a line per tag (and
+        reference), each by json's C encoder (any indent sends the whole document through its
+        pure-Python one, a third of `antspin locate`'s time on 1,000 tags); still a tag a
+        line to read and diff."""
+        def dumps(value) -> str:
+            return json.dumps(value, allow_nan=False)
+
+        lines = []
+        for key, value in self.to_json().items():
+            if key in ("tags", "references") and value:
+                body = ",\n".join("  " + dumps(t) for t in value)
+                lines.append(f" {dumps(key)}: [\n{body}\n ]")
+            else:
+                lines.append(f" {dumps(key)}: {dumps(value)}")
+        return "{\n" + ",\n".join(lines) + "\n}\n"
 
     def csv_text(self) -> str:
         """One row per target: position in metres, error, flags (';'-separated)."""

@@ -91,8 +91,7 @@ def cmd_locate(args: argparse.Namespace) -> int:
         print(f"warning: {w}", file=sys.stderr)
     est = get_method(args.method).locate(capture)
     if args.json == "-":
-        json.dump(est.to_json(), sys.stdout, indent=1, allow_nan=False)
-        sys.stdout.write("\n")
+        sys.stdout.write(est.json_text())
     else:
         print(f"{capture.path}: {len(capture.reads)} reads, {len(capture.scene.spins)} spin(s), "
               f"method {est.method}\n")
