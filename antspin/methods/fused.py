@@ -500,16 +500,18 @@ class FusedMethod(Method[FusedState]):
         self._solve(tag, views, plane)
 
     def locate_3d(self, tag: TagEstimate, views: dict[str, SpinView]) -> None:
-        """The joint solve in 3-D: two antenna positions at least. From one, without
-        references (so no path loss to say the height) but with a phase range: Wang §IV's
-        case, the tag at the antenna's height (flagged ``height_clamped``: not measured)."""
+        """The joint solve in 3-D: two antenna positions at least. From one, in a scene
+        without references (so no path loss to say the height) but with a phase range: Wang
+        §IV's case, the tag at the antenna's height (flagged ``height_clamped``: not
+        measured). A scene with references waits for its second antenna (a live spin's
+        first turn: ``needs_two_antennas``)."""
         used = {views[sid].antenna.id for sid, e in tag.spins.items() if e.bearing_rad is not None}
         if len(used) >= 2:
             self._solve(tag, views, None)
             return
         ranged = [views[sid].antenna for sid, e in tag.spins.items()
                   if e.bearing_rad is not None and "phase_range_m" in e.details]
-        if len(used) == 1 and ranged and self._state.pathloss is None:
+        if len(used) == 1 and ranged and not self._state.scene.references:
             z = float(ranged[0].position_m[2])
             level = Plane("antenna height", np.array([0.0, 0.0, z]), np.array([0.0, 0.0, 1.0]))
             self._solve(tag, views, level)
