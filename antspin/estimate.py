@@ -72,7 +72,8 @@ FLAGS = {
 #: tag alike, so a tag's flags stay for what singles it out.
 WARNINGS = {
     "references_disagree": "the references, located as targets, miss their positions beyond their fits",
-    "positions_uncertain": "the median 95 % error radius of the capture's tags is over half a metre",
+    "positions_uncertain": "the median 95 % error radius of the capture's tags is over the method's "
+                           "limit (`fused`'s uncertain_m, half a metre)",
     "errors_unmeasured": "no spin read two references: nothing measured the errors the fits cannot see, "
                          "so no covariance is given",
 }
@@ -172,6 +173,10 @@ class Estimates:
     options: dict[str, Any] = field(default_factory=dict)
     #: warnings about the whole capture (`WARNINGS` code -> specific reason)
     warnings: dict[str, str] = field(default_factory=dict)
+
+    def __post_init__(self):
+        unknown = set(self.warnings) - set(WARNINGS)
+        assert not unknown, f"warnings not in WARNINGS: {sorted(unknown)}"
 
     def tag(self, epc: str) -> TagEstimate:
         return next(t for t in self.tags if t.epc == epc)

@@ -56,6 +56,7 @@ class LiveLocator:
         self._batches: list[Reads] = []
         self._seen: dict[tuple[str, str], _Seen] = {}  # (epc, spin id)
         self._located: dict[str, TagEstimate] = {}
+        self._warned: dict[str, dict[str, str]] = {}  # per located target: its last locate's capture warnings
         self._counts: dict[str, int] = {}  # reads so far per EPC
         self._used: dict[str, dict[str, int]] = {}  # per located target: the counts it used
         self.now_s = -math.inf
@@ -137,6 +138,7 @@ class LiveLocator:
         est = self.method.locate(sub)
         for t in est.tags:
             self._located[t.epc] = t
+            self._warned[t.epc] = dict(est.warnings)
             self._used[t.epc] = {e: self._counts.get(e, 0) for e in self._inputs(t.epc)}
         return est.tags
 
@@ -162,6 +164,10 @@ class LiveLocator:
         return self.estimates()
 
     def estimates(self) -> Estimates:
-        """What is located so far, in the scene's target order."""
+        """What is located so far, in the scene's target order, with the capture warnings of
+        each tag's last locate."""
         tags = [self._located[t.epc] for t in self.scene.targets if t.epc in self._located]
-        return Estimates(self.method.name, tags, [], self.method.options_dict())
+        warnings: dict[str, str] = {}
+        for t in tags:
+            warnings.update(self._warned.get(t.epc, {}))
+        return Estimates(self.method.name, tags, [], self.method.options_dict(), warnings)

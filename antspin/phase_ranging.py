@@ -198,7 +198,8 @@ def phase_ranges(target: CarrierPhases, offsets: list[CarrierOffsets], max_dista
     w0 = np.where(have, cw[None, :] / sd ** 2, 0.0)
     # coherent search on the doubled phases, 2 psi = 2 k f d + const, blind to pi (the power
     # does not depend on where f is measured from), up to its first alias
-    grid = np.arange(min_distance_m, min(max_distance_m, unambiguous_range_m(f_all)) + 1e-9, 0.05)
+    reach = min(unambiguous_range_m(f_all[row]) for row in have)  # each row's carriers repeat on their own
+    grid = np.arange(min_distance_m, min(max_distance_m, reach) + 1e-9, 0.05)
     z = w0 * np.exp(2j * psi)
     power = np.abs(np.exp(-2j * k * np.outer(grid, f_all - f_all.mean())) @ z.T)
     fits = iter(_line_fits(f_all, have, x, psi, sd, w0, grid[np.argmax(power, axis=0)], min_carriers,

@@ -11,7 +11,8 @@ target is flagged, with a reason naming the numbers, when its position is
 - ``height_clamped``: its height was forced, not measured: a distance shorter than the
   bearing's reach puts the tag at the antenna's height or the nearest point
   (``distance_short``; `antspin.geometry.locate_on_plane`, `height_from_distance`,
-  `z_on_loop`), or a fit stopped at its height bound (``multichannel`` raises that itself).
+  `z_on_loop`), or a fit stopped at its height bound (``multichannel`` and ``fused`` raise
+  that themselves; ``fused`` also where it takes Wang §IV's antenna height).
 
 The position is never moved: the flag says what is wrong with it, the viewers draw it
 where it was estimated and mark it. Target positions in the capture (ground truth) are

@@ -305,7 +305,8 @@ def section_stress(r: Reports) -> str:
                + (", ".join(f"{s} ({f['recall']})" for s, f in flags.items()
                             if f["recall"][0].isdigit() and num(f["recall"]) < 80) or "none")
                + ". A flag singles a tag out: what holds for every tag of a capture (references that "
-               "disagree, a median 95 % radius over half a metre) is one warning on the capture "
+               "disagree, a median 95 % radius over half a metre, no two references to measure the "
+               "systematic error) is one warning on the capture "
                "(`Estimates.warnings`), not a flag on each tag; randomised captures warned: "
                + ", ".join(f"{s} {f['warned']}" for s, f in flags.items())
                + ". Where the flags miss a large error, the diagnostics (lobe coverage, scatter, asymmetry, "

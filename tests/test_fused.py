@@ -21,6 +21,7 @@ from antspin.pathloss import PatternPathLoss, fit_pattern_pathloss
 from antspin.pattern import cos_exponent
 from antspin.phase_ranging import (
     ROUND_TRIP_RAD_PER_HZ_M,
+    CarrierOffsets,
     CarrierPhases,
     calibrate_carriers,
     carrier_phases,
@@ -406,6 +407,14 @@ def test_doubled_phases_range_only_up_to_their_first_alias():
     assert unambiguous_range_m(np.array([840.125e6, 844.875e6])) == pytest.approx(15.78, abs=0.01)
     assert unambiguous_range_m(902.75e6 + 0.5e6 * np.arange(50)) == pytest.approx(149.9, abs=0.1)
     assert unambiguous_range_m(np.array([915e6])) == math.inf
+    # a tag at 3.02 m whose alias, 18.80 m, falls on the search's 5 cm grid and the tag not:
+    # past the first alias the search would have taken the alias
+    f = np.array([840.125e6, 844.875e6])
+    d = 18.80 - unambiguous_range_m(f)
+    phase = np.mod(ROUND_TRIP_RAD_PER_HZ_M * f * d + 0.7, 2 * np.pi)
+    tag = CarrierPhases(f, phase, np.full(2, 0.01), np.full(2, 100))
+    got = phase_range(tag, CarrierOffsets.assume_common(), max_distance_m=20.0, min_carriers=2)
+    assert got is not None and got.distance_m == pytest.approx(d, abs=0.01)
 
 
 def test_without_references_from_one_antenna_fused_takes_wangs_case():
@@ -428,3 +437,32 @@ def test_without_references_from_one_antenna_fused_takes_wangs_case():
     assert "errors_unmeasured" in est.warnings
     mean = np.mean([t.error_m for t in est.tags])
     assert mean < np.mean([t.error_m for t in wang.tags if t.located])
+
+
+
+def test_the_estimates_text_is_the_document_a_tag_a_line(nominal):
+    """`json_text` (what ``antspin locate --json`` writes) parses back to `to_json`, keys in
+    order, warnings and a non-ASCII reason included, one line per tag."""
+    import json
+
+    _, _, est = nominal
+    est = dataclasses.replace(est, warnings={"references_disagree": "scatter 4.1° — check"})
+    text = est.json_text()
+    assert json.loads(text) == est.to_json()
+    assert list(json.loads(text)) == list(est.to_json())
+    lines = text.splitlines()
+    assert sum(line.lstrip().startswith('{"epc"') for line in lines) == len(est.tags)
+    empty = dataclasses.replace(est, tags=[], references=[], warnings={})
+    assert json.loads(empty.json_text()) == empty.to_json()
+
+
+def test_one_reference_a_spin_measures_no_systematic_error():
+    """One reference per spin gives Eq. 9's offset but no leave-one-out residual: nothing
+    measures the errors the fits cannot see, so no covariance, and the capture says why."""
+    scene, params = load_scene(PAPER_2D)
+    keep = scene.references[0].epc
+    scene = dataclasses.replace(scene, tags=[t for t in scene.tags if not t.is_reference or t.epc == keep])
+    est = get_method("fused").locate(simulate(scene, params, seed=0))
+    assert "errors_unmeasured" in est.warnings
+    located = [t for t in est.tags if t.located]
+    assert located and all(t.covariance_m2 is None and t.quality is None for t in located)

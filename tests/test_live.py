@@ -110,3 +110,22 @@ def test_live_uses_the_encoder_reports():
         live.feed(batch, now_s=now)
     for a, b in zip(live.finish().tags, offline.tags, strict=True):
         assert a.position_m == pytest.approx(b.position_m, abs=1e-9) and a.error_m < 0.01
+
+
+def test_live_keeps_the_capture_warnings_of_what_it_located():
+    """A live spin's estimates carry the capture warnings its locates raised, as offline:
+    `fused` in Wang's room (no reference) locates every target at the antenna's height and
+    says that nothing measured its systematic error."""
+    from pathlib import Path
+
+    from antspin.sim import load_scene, simulate
+
+    scene, params = load_scene(Path(__file__).resolve().parents[1] / "assets" / "scenes" / "wang-room.json")
+    cap = simulate(scene, params, seed=0)
+    live = LiveLocator(cap.scene, method="fused")
+    for batch, now in batches(cap.reads, batch_s=2.0):
+        live.feed(batch, now_s=now)
+    final = live.finish()
+    assert all(t.located for t in final.tags)
+    assert "errors_unmeasured" in final.warnings
+    assert final.warnings == get_method("fused").locate(cap).warnings

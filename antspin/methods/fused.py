@@ -37,7 +37,8 @@ one scaled by the residuals' Birge ratio. Diagnostics (lobe coverage, sparse or 
 lobe, asymmetry, double lobe, carriers rejected, RSSI and phase ranges that disagree,
 a fit that does not close, a wide ellipse) become flags with reasons, and a quality score
 in [0, 1]; what holds for every tag (references that disagree, a capture whose median
-ellipse is wide) is a warning on the capture, not a flag on each tag.
+ellipse is wide, no two references to measure the systematic error) is a warning on the
+capture, not a flag on each tag.
 """
 
 from __future__ import annotations
@@ -342,7 +343,8 @@ class FusedMethod(Method[FusedState]):
             a = np.array([fit.carrier_offsets_db.get(f / 1e6, 0.0) for f in phases.f_hz])
             weight = 10 ** (np.clip(a, -12.0, 0.0) / FADE_WEIGHT_DB)
         got = phase_ranges(phases, [off for epc, off in offsets.items() if epc != exclude],
-                           self.options.max_distance_m, min_carriers or self.options.min_carriers,
+                           self.options.max_distance_m,
+                           self.options.min_carriers if min_carriers is None else min_carriers,
                            carrier_weight=weight)
         got = [g for g in got if g is not None]
         if not got:
@@ -451,7 +453,9 @@ class FusedMethod(Method[FusedState]):
                      "lobe width")
         # phase range: against each reference's carrier offsets, or one common offset without any
         offsets = cal.offsets if cal.references else {"": CarrierOffsets.assume_common()}
-        got = self._range(lobe.phases, offsets, fit=fit, min_carriers=None if cal.references
+        # Wang's dual-frequency range (two carriers) only where the scene has no reference at
+        # all: elsewhere a spin that missed them still ranges by path loss
+        got = self._range(lobe.phases, offsets, fit=fit, min_carriers=None if state.scene.references
                           else self.options.min_carriers_uncalibrated)
         if got is not None and not cal.references:
             tag.flag("phase_uncalibrated", f"spin {sid}: no reference to calibrate the carriers' phase "
@@ -514,11 +518,14 @@ class FusedMethod(Method[FusedState]):
         if len(used) == 1 and ranged and not self._state.scene.references:
             z = float(ranged[0].position_m[2])
             level = Plane("antenna height", np.array([0.0, 0.0, z]), np.array([0.0, 0.0, 1.0]))
+            # raised first, so its reason is the one kept (the solve may also hold z at a bound)
+            tag.flag("height_clamped", f"one antenna position and no reference: z = {100 * z:.0f} cm, "
+                     "the antenna's height, as Wang §IV takes it; give the tag a plane, or spin from a "
+                     "second position, to measure it")
             self._solve(tag, views, level)
-            if tag.located:
-                tag.flag("height_clamped", f"one antenna position and no reference: z = {100 * z:.0f} cm, "
-                         "the antenna's height, as Wang §IV takes it; give the tag a plane, or spin from a "
-                         "second position, to measure it")
+            if not tag.located:
+                tag.flags.remove("height_clamped")
+                del tag.reasons["height_clamped"]
             return
         tag.flag("needs_two_antennas", f"usable spins from {len(used)} antenna position(s)")
 
@@ -751,8 +758,9 @@ class FusedMethod(Method[FusedState]):
         """``uncertain``: a 95 % radius over twice the capture's median (the tag stands out
         from its neighbours) or over ``uncertain_m`` where the median is within it; what
         holds for every tag is a capture warning instead (references that disagree, a median
-        radius over ``uncertain_m``), so a flag singles a tag out. Then every located tag's
-        quality, in [0, 1]: ``tol^2 / (tol^2 + r95^2)`` (``tolerance_m``), times 0.7 per flag.
+        radius over ``uncertain_m``, nothing measured: ``errors_unmeasured``), so a flag
+        singles a tag out. Then every located tag's quality, in [0, 1]: ``tol^2 / (tol^2 +
+        r95^2)`` (``tolerance_m``), times 0.7 per flag; none where nothing was measured.
         First, with ``coupling``, the second pass (`_couple`)."""
         if self.options.coupling:
             self._couple(tags, state)

@@ -311,7 +311,7 @@ def legend_markdown(estimates: Estimates | None) -> str:
     lines = ["### Legend", ""]
     if estimates is not None:
         lines += [f"**{estimates.method}**: {model.summary_line(estimates)}", ""]
-        lines += [f"⚠ {w}" for w in model.warning_lines(estimates)] + [""] * bool(estimates.warnings)
+        lines += [f"- ⚠ {w}" for w in model.warning_lines(estimates)] + [""] * bool(estimates.warnings)
     lines += [f"- {sq[k]} located, {v[1]}" for k, v in model.QUALITY.items() if k in sq]
     lines += [f"- magenta box = {model.QUALITY['implausible'][1]}; magenta line = how far below "
               "the floor"]
