@@ -27,6 +27,8 @@ serially correlated residuals.
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -120,6 +122,8 @@ class LobeFit:
 LobeReads = tuple[np.ndarray, np.ndarray, np.ndarray, float]
 #: Elements per temporary (problems x centres x reads) of one batch: ~30 MB of float64.
 _BATCH_ELEMENTS = 4_000_000
+#: at most this many batches fitted at once (each holds a few arrays of _BATCH_ELEMENTS)
+_MAX_THREADS = 4
 
 
 class _Lobes:
@@ -200,7 +204,8 @@ def fit_lobe(az_rad: np.ndarray, rssi_dbm: np.ndarray, channel_mhz: np.ndarray, 
 def fit_lobes(problems: list[LobeReads], shapes: list[LobeShape], span_rad: float = math.radians(12.0),
               min_reads: int = 5, half_windows_rad: list[float] | None = None) -> list[LobeFit | None]:
     """`fit_lobe` of many lobes at once, each with its own shape (and fitted half-window):
-    the same fits, computed on padded arrays in batches instead of one lobe at a time."""
+    the same fits, computed on padded arrays in batches instead of one lobe at a time, the
+    batches on up to `_MAX_THREADS` threads (bit for bit what one thread gives)."""
     halves = [s.half_window_rad for s in shapes] if half_windows_rad is None else list(half_windows_rad)
     out: list[LobeFit | None] = [None] * len(problems)
     todo = []
@@ -210,22 +215,33 @@ def fit_lobes(problems: list[LobeReads], shapes: list[LobeShape], span_rad: floa
         if near.sum() >= min_reads:
             todo.append((i, az[near], np.asarray(r, dtype=float)[near], np.asarray(ch, dtype=float)[near]))
     centres = int(round(2 * span_rad / math.radians(0.25))) + 1
-    start = 0
+    batches, start = [], 0
     while start < len(todo):
         stop, n = start + 1, todo[start][1].size
         while stop < len(todo) and (stop - start + 1) * centres * max(n, todo[stop][1].size) \
                 <= _BATCH_ELEMENTS:
             n = max(n, todo[stop][1].size)
             stop += 1
-        batch = todo[start:stop]
+        batches.append(todo[start:stop])
+        start = stop
+
+    def fit(batch) -> list[LobeFit]:
         idx = [i for i, *_ in batch]
-        fits = _fit_batch(_Lobes([t[1] for t in batch], [t[2] for t in batch], [t[3] for t in batch]),
+        return _fit_batch(_Lobes([t[1] for t in batch], [t[2] for t in batch], [t[3] for t in batch]),
                           np.array([problems[i][3] for i in idx], dtype=float),
                           np.array([shapes[i].q for i in idx]), np.array([halves[i] for i in idx]),
                           span_rad, min_reads)
-        for i, f in zip(idx, fits, strict=True):
+
+    # numpy's array loops let go of the GIL: batches side by side on the machine's cores
+    workers = min(len(batches), os.cpu_count() or 1, _MAX_THREADS)
+    if workers > 1:
+        with ThreadPoolExecutor(workers) as pool:
+            fitted = list(pool.map(fit, batches))
+    else:
+        fitted = [fit(b) for b in batches]
+    for batch, fits in zip(batches, fitted, strict=True):
+        for (i, *_), f in zip(batch, fits, strict=True):
             out[i] = f
-        start = stop
     return out
 
 

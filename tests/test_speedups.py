@@ -92,3 +92,29 @@ def test_the_batched_unwrap_cuts_every_tag_where_one_at_a_time_did():
     for (t, r, g), (t_u, turn) in zip(cases, got, strict=True):
         want_t, want_turn = _unwrap_one_tag(t, spin, r, g)
         assert turn == want_turn and np.array_equal(t_u, want_t)
+
+
+def test_lobe_batches_fitted_side_by_side_give_the_fits_of_one_at_a_time(monkeypatch):
+    """`fit_lobes` fits its padded batches on threads: 24 lobes in batches small enough to
+    make several, each fit bit for bit what one thread gives."""
+    import dataclasses
+    import math
+
+    from antspin import lobe
+    from antspin.lobe import LobeShape, fit_lobes
+
+    rng = np.random.default_rng(3)
+    shape = LobeShape.from_one_way_hpbw(math.radians(70.0), "scene")
+    problems = []
+    for k in range(24):
+        phi = rng.uniform(-1.0, 1.0)
+        psi = np.sort(phi + np.radians(rng.uniform(-60.0, 60.0, 300 + 10 * k)))
+        ch = 902.75 + 0.5 * rng.integers(0, 50, psi.size)
+        rssi = -50.0 + lobe.pattern_db(psi - phi, shape.q) + rng.normal(0.0, 0.5, psi.size)
+        problems.append((psi, rssi, ch, phi + 0.05))
+    monkeypatch.setattr(lobe, "_BATCH_ELEMENTS", 200_000)  # a few lobes a batch
+    threaded = fit_lobes(problems, [shape] * len(problems))
+    monkeypatch.setattr(lobe, "_MAX_THREADS", 1)
+    serial = fit_lobes(problems, [shape] * len(problems))
+    assert all(f is not None for f in serial)
+    assert [dataclasses.asdict(f) for f in threaded] == [dataclasses.asdict(f) for f in serial]
