@@ -177,34 +177,78 @@ def phase_range(target: CarrierPhases, offsets: CarrierOffsets, max_distance_m: 
 def phase_ranges(target: CarrierPhases, offsets: list[CarrierOffsets], max_distance_m: float = 20.0,
                  min_carriers: int = 5, min_distance_m: float = 0.05,
                  carrier_weight: np.ndarray | None = None) -> list[PhaseRange | None]:
-    """`phase_range` of one target against several calibrations at once, one row per
-    calibration over the target's carriers (a mask marks those each calibrates)."""
+    """`phase_range` of one target against several calibrations at once (`phase_ranges_many`
+    of one target)."""
+    return phase_ranges_many([target], offsets, max_distance_m, min_carriers, min_distance_m,
+                             [carrier_weight])[0]
+
+
+#: rows (target x calibration) of one coherent search: its power matrix is rows x grid
+_SEARCH_ROWS = 2048
+
+
+def phase_ranges_many(targets: list[CarrierPhases], offsets: list[CarrierOffsets],
+                      max_distance_m: float = 20.0, min_carriers: int = 5, min_distance_m: float = 0.05,
+                      carrier_weights: list[np.ndarray | None] | None = None
+                      ) -> list[list[PhaseRange | None]]:
+    """`phase_range` of every target against every calibration: per target, one result per
+    calibration. One row per (target, calibration) on the union of the targets' carriers
+    (a mask marks those each row has), all rows searched and fitted together. A target
+    searches up to the first alias of its own rows' carriers."""
     k = ROUND_TRIP_RAD_PER_HZ_M
-    f_all = target.f_hz
+    weights = carrier_weights if carrier_weights is not None else [None] * len(targets)
+    out: list[list[PhaseRange | None]] = [[None] * len(offsets) for _ in targets]
+    if not targets or not offsets:
+        return out
+    f_all = np.unique(np.concatenate([t.f_hz for t in targets]))
     got = [off.lookup(f_all) for off in offsets]
-    have = np.array([h for _, _, h in got], dtype=bool).reshape(len(offsets), f_all.size)
+    rows_have, rows_psi, rows_sd, rows_w0, rows_of = [], [], [], [], []
+    for ti, (target, cw) in enumerate(zip(targets, weights, strict=True)):
+        j = np.searchsorted(f_all, target.f_hz)
+        mine = np.zeros(f_all.size, dtype=bool)
+        mine[j] = True
+        phase = np.zeros(f_all.size)
+        phase[j] = target.phase_rad
+        tsd = np.zeros(f_all.size)
+        tsd[j] = target.sd_rad
+        w = np.zeros(f_all.size)
+        w[j] = 1.0 if cw is None else np.asarray(cw, dtype=float)
+        for oi, (o, o_sd, h) in enumerate(got):
+            have = h & mine
+            x = f_all[have]
+            if have.sum() < min_carriers or x.size < 2 or np.all(x == x[0]):
+                continue
+            rows_have.append(have)
+            rows_psi.append(np.where(have, _wrap(phase - o), 0.0))
+            sd = np.where(have, np.hypot(tsd, o_sd), 1.0)
+            rows_sd.append(sd)
+            rows_w0.append(np.where(have, w / sd ** 2, 0.0))
+            rows_of.append((ti, oi))
+    if not rows_of:
+        return out
+    have, psi, sd, w0 = (np.array(a) for a in (rows_have, rows_psi, rows_sd, rows_w0))
     n = have.sum(axis=1)
-    centre = np.sum(np.where(have, f_all, 0.0), axis=1) / np.maximum(n, 1)
+    centre = np.sum(np.where(have, f_all, 0.0), axis=1) / n
     x = np.where(have, f_all[None, :] - centre[:, None], 0.0)
-    ok = (n >= min_carriers) & (np.sum(x * x, axis=1) > 0)
-    if not ok.any():
-        return [None] * len(offsets)
-    have, x = have[ok], x[ok]
-    off = np.array([o for (o, _, _), use in zip(got, ok, strict=True) if use])
-    off_sd = np.array([sd for (_, sd, _), use in zip(got, ok, strict=True) if use])
-    psi = np.where(have, _wrap(target.phase_rad[None, :] - off), 0.0)
-    sd = np.where(have, np.hypot(target.sd_rad[None, :], off_sd), 1.0)
-    cw = np.ones(f_all.size) if carrier_weight is None else np.asarray(carrier_weight, dtype=float)
-    w0 = np.where(have, cw[None, :] / sd ** 2, 0.0)
     # coherent search on the doubled phases, 2 psi = 2 k f d + const, blind to pi (the power
-    # does not depend on where f is measured from), up to its first alias
-    reach = min(unambiguous_range_m(f_all[row]) for row in have)  # each row's carriers repeat on their own
-    grid = np.arange(min_distance_m, min(max_distance_m, reach) + 1e-9, 0.05)
+    # does not depend on where f is measured from), up to the first alias of each target's rows
+    reach = np.full(len(targets), np.inf)
+    for r, (ti, _) in enumerate(rows_of):
+        reach[ti] = min(reach[ti], unambiguous_range_m(f_all[have[r]]))
+    row_reach = reach[[ti for ti, _ in rows_of]]
+    grid = np.arange(min_distance_m, min(max_distance_m, float(row_reach.max())) + 1e-9, 0.05)
+    steer = np.exp(-2j * k * np.outer(grid, f_all - f_all.mean()))
+    start = np.empty(len(rows_of))
     z = w0 * np.exp(2j * psi)
-    power = np.abs(np.exp(-2j * k * np.outer(grid, f_all - f_all.mean())) @ z.T)
-    fits = iter(_line_fits(f_all, have, x, psi, sd, w0, grid[np.argmax(power, axis=0)], min_carriers,
-                           min_distance_m, max_distance_m))
-    return [next(fits) if use else None for use in ok]
+    for a in range(0, len(rows_of), _SEARCH_ROWS):
+        b = min(a + _SEARCH_ROWS, len(rows_of))
+        power = np.abs(steer @ z[a:b].T)
+        power[grid[:, None] > np.minimum(max_distance_m, row_reach[a:b])[None, :] + 1e-9] = -np.inf
+        start[a:b] = grid[np.argmax(power, axis=0)]
+    fits = _line_fits(f_all, have, x, psi, sd, w0, start, min_carriers, min_distance_m, max_distance_m)
+    for (ti, oi), fit in zip(rows_of, fits, strict=True):
+        out[ti][oi] = fit
+    return out
 
 
 def unambiguous_range_m(f_hz: np.ndarray) -> float:
@@ -266,4 +310,4 @@ def _line_fits(f: np.ndarray, have: np.ndarray, x: np.ndarray, psi: np.ndarray, 
 
 __all__ = ["CarrierOffsets", "CarrierPhases", "PhaseRange", "ROUND_TRIP_RAD_PER_HZ_M", "SPEED_OF_LIGHT_M_S",
            "calibrate_carriers", "carrier_phases", "phase_range",
-           "phase_ranges", "unambiguous_range_m"]
+           "phase_ranges", "phase_ranges_many", "unambiguous_range_m"]

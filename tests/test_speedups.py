@@ -118,3 +118,40 @@ def test_lobe_batches_fitted_side_by_side_give_the_fits_of_one_at_a_time(monkeyp
     serial = fit_lobes(problems, [shape] * len(problems))
     assert all(f is not None for f in serial)
     assert [dataclasses.asdict(f) for f in threaded] == [dataclasses.asdict(f) for f in serial]
+
+
+def test_phase_ranges_of_many_targets_at_once_are_each_targets_own():
+    """`phase_ranges_many` searches every (target, calibration) row on the union of the
+    targets' carriers: each target's ranges equal `phase_ranges` of it alone, its carriers
+    a different subset of the band, a fade weight on some, a calibration missing carriers."""
+    from antspin.phase_ranging import (
+        ROUND_TRIP_RAD_PER_HZ_M,
+        CarrierOffsets,
+        CarrierPhases,
+        phase_ranges,
+        phase_ranges_many,
+    )
+
+    rng = np.random.default_rng(11)
+    band = 902.75e6 + 0.5e6 * np.arange(50)
+    theta = rng.uniform(0.0, 2 * np.pi, band.size)
+    calibrations = [CarrierOffsets(band, theta, np.full(band.size, 0.02), np.ones(band.size, dtype=int)),
+                    CarrierOffsets(band[::2], theta[::2], np.full(25, 0.03), np.ones(25, dtype=int))]
+    targets, weights = [], []
+    for k in range(12):
+        f = np.sort(rng.choice(band, rng.integers(6, 40), replace=False))
+        d = rng.uniform(0.5, 4.0)
+        true = ROUND_TRIP_RAD_PER_HZ_M * f * d + theta[np.searchsorted(band, f)] + 1.3
+        phase = np.mod(true + rng.normal(0, 0.1, f.size), 2 * np.pi)
+        targets.append(CarrierPhases(f, phase, np.full(f.size, 0.05), np.full(f.size, 8)))
+        weights.append(None if k % 3 else rng.uniform(0.1, 1.0, f.size))
+    together = phase_ranges_many(targets, calibrations, carrier_weights=weights)
+    for target, w, got in zip(targets, weights, together, strict=True):
+        alone = phase_ranges(target, calibrations, carrier_weight=w)
+        assert [g is None for g in got] == [a is None for a in alone]
+        for g, a in zip(got, alone, strict=True):
+            if a is not None:
+                assert g.distance_m == pytest.approx(a.distance_m, abs=1e-9)
+                assert g.se_m == pytest.approx(a.se_m, rel=1e-9)
+                assert (g.carriers, g.rejected, g.spread_mhz) == (a.carriers, a.rejected, a.spread_mhz)
+    assert sum(a is not None for got in together for a in got) >= 20

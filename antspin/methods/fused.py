@@ -60,7 +60,7 @@ from ..phase_ranging import (
     PhaseRange,
     calibrate_carriers,
     carrier_phases,
-    phase_ranges,
+    phase_ranges_many,
 )
 from ..plausibility import shelf_corners
 from ..robust import excess_sd_predictive
@@ -176,6 +176,8 @@ class FusedState:
     views: dict[str, SpinView] = field(default_factory=dict)
     #: warnings about the whole capture (`antspin.estimate.WARNINGS`), raised in `review`
     warnings: dict[str, str] = field(default_factory=dict)
+    #: each spin's targets' phase ranges by EPC (`FusedMethod._target_ranges`)
+    ranges: dict[str, dict] = field(default_factory=dict)
 
 
 def elevation_rad(antenna: Antenna, centre_m: np.ndarray, point_m: np.ndarray) -> float:
@@ -221,8 +223,9 @@ class FusedMethod(Method[FusedState]):
             lobes[sid], calibration[sid] = self._spin(view, capture, peaks)
         pathloss = self._pathloss(views, lobes, calibration, scene)
         systematic = self._systematic(views, lobes, calibration, scene)
+        ranges = {sid: self._target_ranges(lobes[sid], calibration[sid], scene) for sid in views}
         state = FusedState(lobes, calibration, pathloss, systematic, volume_bounds(scene), scene=scene,
-                           views=views)
+                           views=views, ranges=ranges)
         self._state = state  # the placement hooks take no state: this call's, read back there
         return state
 
@@ -288,6 +291,17 @@ class FusedMethod(Method[FusedState]):
         ref_sigma = float(np.median([lobes[r.epc].fit.sigma_db for r in fitted])) if fitted else math.nan
         return lobes, SpinCalibration(shape, timing, offsets, ref_sigma, [r.epc for r in fitted])
 
+    def _target_ranges(self, lobes: dict[str, TagLobe], cal: SpinCalibration, scene: Scene) -> dict:
+        """Every target's phase range in one spin (`_ranges`), by EPC: against each reference's
+        carrier offsets, or one common offset without any (Wang's dual-frequency range, two
+        carriers, only where the scene has no reference at all: elsewhere a spin that missed
+        them still ranges by path loss)."""
+        offsets = cal.offsets if cal.references else {"": CarrierOffsets.assume_common()}
+        epcs = [t.epc for t in scene.targets if t.epc in lobes and lobes[t.epc].fit is not None]
+        got = self._ranges([(lobes[e].phases, lobes[e].fit) for e in epcs], offsets,
+                           min_carriers=None if scene.references else self.options.min_carriers_uncalibrated)
+        return dict(zip(epcs, got, strict=True))
+
     @staticmethod
     def _distortion(fit: LobeFit, top: LobeFit | None) -> tuple[float, float]:
         """The centre fitted to the lobe's top half only (``top``), against the whole lobe's: a
@@ -331,30 +345,44 @@ class FusedMethod(Method[FusedState]):
     def _range(self, phases: CarrierPhases | None, offsets: dict[str, CarrierOffsets],
                exclude: str | None = None, fit: LobeFit | None = None, min_carriers: int | None = None
                ) -> tuple[float, float, float, list[PhaseRange]] | None:
-        """A tag's phase range against every reference's offsets (`phase_range`), combined by
-        inverse variance: (distance, its se, the references' spread, the ranges); None when
-        no reference gives one. ``min_carriers``: default the option's."""
-        if phases is None or not phases.carriers:
-            return None
-        weight = None
-        if fit is not None and FADE_WEIGHT_DB:
-            # a carrier in a multipath fade (its RSSI offset below the others) has its phase
-            # pulled furthest by the paths that cancel it: it counts less
-            a = np.array([fit.carrier_offsets_db.get(f / 1e6, 0.0) for f in phases.f_hz])
-            weight = 10 ** (np.clip(a, -12.0, 0.0) / FADE_WEIGHT_DB)
-        got = phase_ranges(phases, [off for epc, off in offsets.items() if epc != exclude],
-                           self.options.max_distance_m,
-                           self.options.min_carriers if min_carriers is None else min_carriers,
-                           carrier_weight=weight)
-        got = [g for g in got if g is not None]
-        if not got:
-            return None
-        d = np.array([g.distance_m for g in got])
-        w = 1.0 / np.array([g.se_m for g in got]) ** 2
-        mean = float(np.sum(w * d) / np.sum(w))
-        se = math.sqrt(1.0 / float(np.sum(w)))
-        spread = float(np.sqrt(np.sum(w * (d - mean) ** 2) / np.sum(w))) if d.size > 1 else 0.0
-        return mean, se, spread, got
+        """`_ranges` of one tag."""
+        return self._ranges([(phases, fit)], offsets, exclude, min_carriers)[0]
+
+    def _ranges(self, tags: list[tuple[CarrierPhases | None, LobeFit | None]],
+                offsets: dict[str, CarrierOffsets], exclude: str | None = None,
+                min_carriers: int | None = None
+                ) -> list[tuple[float, float, float, list[PhaseRange]] | None]:
+        """Each tag's (phases, lobe fit) phase range against every reference's offsets but
+        ``exclude``'s, all in one search (`phase_ranges_many`), combined by inverse variance:
+        (distance, its se, the references' spread, the ranges); None where no reference
+        gives one. ``min_carriers``: default the option's."""
+        use = [i for i, (ph, _) in enumerate(tags) if ph is not None and ph.carriers]
+        weights = []
+        for i in use:
+            phases, fit = tags[i]
+            weight = None
+            if fit is not None and FADE_WEIGHT_DB:
+                # a carrier in a multipath fade (its RSSI offset below the others) has its phase
+                # pulled furthest by the paths that cancel it: it counts less
+                a = np.array([fit.carrier_offsets_db.get(f / 1e6, 0.0) for f in phases.f_hz])
+                weight = 10 ** (np.clip(a, -12.0, 0.0) / FADE_WEIGHT_DB)
+            weights.append(weight)
+        calibrations = [off for epc, off in offsets.items() if epc != exclude]
+        every = phase_ranges_many([tags[i][0] for i in use], calibrations, self.options.max_distance_m,
+                                  self.options.min_carriers if min_carriers is None else min_carriers,
+                                  carrier_weights=weights)
+        out: list[tuple[float, float, float, list[PhaseRange]] | None] = [None] * len(tags)
+        for i, got in zip(use, every, strict=True):
+            got = [g for g in got if g is not None]
+            if not got:
+                continue
+            d = np.array([g.distance_m for g in got])
+            w = 1.0 / np.array([g.se_m for g in got]) ** 2
+            mean = float(np.sum(w * d) / np.sum(w))
+            se = math.sqrt(1.0 / float(np.sum(w)))
+            spread = float(np.sqrt(np.sum(w * (d - mean) ** 2) / np.sum(w))) if d.size > 1 else 0.0
+            out[i] = (mean, se, spread, got)
+        return out
 
     def _pathloss(self, views, lobes, calibration, scene: Scene, lost_db: dict[str, float] | None = None
                   ) -> PatternPathLoss | None:
@@ -451,12 +479,7 @@ class FusedMethod(Method[FusedState]):
         if not cal.references:
             tag.flag("no_time_correction", f"spin {sid}: no reference lobe; nominal timing, default "
                      "lobe width")
-        # phase range: against each reference's carrier offsets, or one common offset without any
-        offsets = cal.offsets if cal.references else {"": CarrierOffsets.assume_common()}
-        # Wang's dual-frequency range (two carriers) only where the scene has no reference at
-        # all: elsewhere a spin that missed them still ranges by path loss
-        got = self._range(lobe.phases, offsets, fit=fit, min_carriers=None if state.scene.references
-                          else self.options.min_carriers_uncalibrated)
+        got = state.ranges[sid].get(target.epc)  # the phase range (`_target_ranges`)
         if got is not None and not cal.references:
             tag.flag("phase_uncalibrated", f"spin {sid}: no reference to calibrate the carriers' phase "
                      "offsets; the reader is taken to have one offset for all")
