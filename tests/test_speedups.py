@@ -155,3 +155,23 @@ def test_phase_ranges_of_many_targets_at_once_are_each_targets_own():
                 assert g.se_m == pytest.approx(a.se_m, rel=1e-9)
                 assert (g.carriers, g.rejected, g.spread_mhz) == (a.carriers, a.rejected, a.spread_mhz)
     assert sum(a is not None for got in together for a in got) >= 20
+
+
+def test_the_solves_analytic_jacobian_is_the_residuals_derivative(monkeypatch):
+    """`fused` hands scipy the Jacobian of its residuals: at every solve's start on a sample
+    capture it agrees with central differences of the residuals (bearing, phase range,
+    RSSI with the elevation pattern, the plane)."""
+    import scipy.optimize
+
+    real = scipy.optimize.least_squares
+    checked = []
+
+    def spy(fun, x0, jac, **kw):
+        h = 1e-6
+        numeric = np.column_stack([(fun(x0 + h * e) - fun(x0 - h * e)) / (2 * h) for e in np.eye(3)])
+        checked.append(float(np.max(np.abs(jac(x0) - numeric) / np.maximum(1.0, np.abs(numeric)))))
+        return real(fun, x0, jac=jac, **kw)
+
+    monkeypatch.setattr(scipy.optimize, "least_squares", spy)
+    antspin.locate(antspin.read_capture(ROOT / "captures" / "paper-3d-sample"), method="fused")
+    assert len(checked) >= 20 and max(checked) < 1e-4

@@ -52,7 +52,7 @@ from .. import coupling
 from .. import geometry as geo
 from ..capture import Capture
 from ..estimate import SpinEstimate, TagEstimate
-from ..lobe import LobeFit, LobeShape, calibrate_shape, fit_lobes, pattern_db
+from ..lobe import LobeFit, LobeShape, calibrate_shape, fit_lobes, pattern_db, pattern_slope_db
 from ..pathloss import PatternPathLoss, fit_pattern_pathloss
 from ..phase_ranging import (
     CarrierOffsets,
@@ -640,6 +640,29 @@ class FusedMethod(Method[FusedState]):
                     out.append((e.peak_rssi_dbm - pred) / rssi_sd)
             return np.array(out)
 
+        ln10 = math.log(10.0)
+
+        def jacobian(p):
+            """d residuals / d p of the solve's (narrow) residuals, row for row: the same
+            solution as finite differences (to 1e-8 m on the sample captures), in fewer
+            calls of the residuals."""
+            rows = [] if normal is None else [normal / PLANE_SD_M]
+            for ant, _e, pl, c, sd_b, _, ranged in terms:
+                v = p - c
+                h2 = float(v[0] * v[0] + v[1] * v[1])
+                r2 = h2 + float(v[2] * v[2])
+                rng = math.sqrt(r2)
+                rows.append(np.array([-v[1], v[0], 0.0]) / (h2 * sd_b))
+                if ranged is not None:
+                    rows.append(v / (rng * ranged[1]))
+                if pl is not None:
+                    h = math.sqrt(h2)
+                    d_el = np.array([-v[2] * v[0] / (h * r2), -v[2] * v[1] / (h * r2), h / r2])
+                    slope = float(pattern_slope_db(np.array(elevation_rad(ant, c, p)), pl.q))
+                    d_pred = (-10.0 * pl.exponent / (ln10 * r2)) * v + slope * d_el
+                    rows.append(-d_pred / rssi_sd)
+            return np.array(rows)
+
         lo, hi = (np.full(3, -np.inf), np.full(3, np.inf)) if state.bounds is None else state.bounds
         lo, hi = lo.copy(), hi.copy()
         # keep to the branch: a range and a bearing leave two heights mirrored in the antennas'
@@ -660,7 +683,8 @@ class FusedMethod(Method[FusedState]):
             x0[2] = self._best_height(residuals, x0, lo[2], hi[2])
         from scipy.optimize import least_squares  # imported here: it costs half a second to load
 
-        sol = least_squares(residuals, x0, bounds=(lo, hi), loss="soft_l1", f_scale=2.0, method="trf")
+        sol = least_squares(residuals, x0, jac=jacobian, bounds=(lo, hi), loss="soft_l1", f_scale=2.0,
+                            method="trf")
         p = sol.x
         tag.position_m = p
         dof = sol.fun.size - 3
