@@ -339,3 +339,11 @@ def test_plan_panel_forecasts_maps_follows_a_drag_and_applies_the_best_layout(st
     got = {r.epc: r.position_m for r in studio.scene.references}
     assert {r.epc for r in best.references} == set(got)
     assert all(np.allclose(got[r.epc], r.position_m) for r in best.references)
+
+
+def test_the_summary_shows_what_holds_for_the_whole_capture(studio):
+    """Wang's room has no reference: `fused` says in the summary, once, that nothing measured
+    its systematic error, beside the located count."""
+    studio.load_capture(Path(__file__).resolve().parents[1] / "captures" / "wang-room-sample")
+    text = studio.g_summary.content
+    assert "3 located" in text and text.count("⚠ errors_unmeasured") == 1
