@@ -642,19 +642,19 @@ class FusedMethod(Method[FusedState]):
 
         ln10 = math.log(10.0)
 
-        def jacobian(p):
-            """d residuals / d p of the solve's (narrow) residuals, row for row: the same
-            solution as finite differences (to 1e-8 m on the sample captures), in fewer
+        def jacobian(p, wide=False):
+            """d residuals / d p, row for row (``wide``: of the covariance's residuals): the
+            same solution as finite differences (to 1e-8 m on the sample captures), in fewer
             calls of the residuals."""
             rows = [] if normal is None else [normal / PLANE_SD_M]
-            for ant, _e, pl, c, sd_b, _, ranged in terms:
+            for ant, _e, pl, c, sd_b, sd_b_wide, ranged in terms:
                 v = p - c
                 h2 = float(v[0] * v[0] + v[1] * v[1])
                 r2 = h2 + float(v[2] * v[2])
                 rng = math.sqrt(r2)
-                rows.append(np.array([-v[1], v[0], 0.0]) / (h2 * sd_b))
+                rows.append(np.array([-v[1], v[0], 0.0]) / (h2 * (sd_b_wide if wide else sd_b)))
                 if ranged is not None:
-                    rows.append(v / (rng * ranged[1]))
+                    rows.append(v / (rng * (ranged[2] if wide else ranged[1])))
                 if pl is not None:
                     h = math.sqrt(h2)
                     d_el = np.array([-v[2] * v[0] / (h * r2), -v[2] * v[1] / (h * r2), h / r2])
@@ -691,20 +691,18 @@ class FusedMethod(Method[FusedState]):
         raw = sol.fun  # the residuals at the solution, before the loss
         chi2 = float(np.sum(raw ** 2))
         birge = max(1.0, 2 * float(sol.cost) / dof) if dof > 0 else 1.0
-        # the covariance with the widened systematic error (Systematic): finite differences
-        # of the residuals, weighted as the robust loss weighed them at the solution
-        base = residuals(p, wide=True)
-        jac = np.column_stack([(residuals(p + h, wide=True) - base) / 1e-6 for h in np.eye(3) * 1e-6])
-        jac = jac * np.sqrt(1.0 / np.sqrt(1.0 + (raw / 2.0) ** 2))[:, None]  # soft-L1 weights, f_scale 2
-        try:
-            cov = np.linalg.inv(jac.T @ jac) * birge
-        except np.linalg.LinAlgError:
-            cov = None
+        cov = None  # nothing measured the errors the fits cannot see: no ellipse, rather than a false one
+        if state.systematic.bearings:
+            # the covariance with the widened systematic error (Systematic), the residuals
+            # weighted as the robust loss weighed them at the solution (soft-L1, f_scale 2)
+            jac = jacobian(p, wide=True) * np.sqrt(1.0 / np.sqrt(1.0 + (raw / 2.0) ** 2))[:, None]
+            try:
+                cov = np.linalg.inv(jac.T @ jac) * birge
+            except np.linalg.LinAlgError:
+                cov = None
         if cov is not None and normal is not None:
             proj = np.eye(3) - np.outer(normal, normal)
             cov = proj @ cov @ proj
-        if not state.systematic.bearings:
-            cov = None  # nothing measured the errors the fits cannot see: no ellipse, rather than a false one
         tag.covariance_m2 = cov
         at_branch = abs(p[2] - (min(heights) if self.options.branch == "below" else max(heights))) < 1e-3
         if sol.active_mask[2] != 0 and at_branch:
@@ -832,9 +830,7 @@ class FusedMethod(Method[FusedState]):
                 "start latency, multipath): no covariance or quality is given; add references to get them")
         tol = self.options.tolerance_m
         for t in tags:
-            if not t.located:
-                continue
-            if unmeasured:
+            if not t.located or unmeasured:
                 continue
             r95 = radii.get(t.epc, math.nan)
             if math.isfinite(r95) and r95 > 2.0 * median:
