@@ -215,8 +215,7 @@ def phase_ranges_many(targets: list[CarrierPhases], offsets: list[CarrierOffsets
         w[j] = 1.0 if cw is None else np.asarray(cw, dtype=float)
         for oi, (o, o_sd, h) in enumerate(got):
             have = h & mine
-            x = f_all[have]
-            if have.sum() < min_carriers or x.size < 2 or np.all(x == x[0]):
+            if have.sum() < max(min_carriers, 2):  # f_all is unique: two carriers give a slope
                 continue
             rows_have.append(have)
             rows_psi.append(np.where(have, _wrap(phase - o), 0.0))

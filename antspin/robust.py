@@ -78,10 +78,9 @@ def masked_correlation_inflation(resid: np.ndarray, mask: np.ndarray, demean: bo
     return np.where(n < 3, 1.0, (1 + rho) / (1 - rho))
 
 
-def excess_sd(resid, formal, sources: int, nondegenerate: bool = False) -> tuple[float, float]:
+def excess_sd(resid, formal, sources: int) -> tuple[float, float]:
     """Error the fits cannot see, from residuals with known formal sds: the random-effects
-    sd, ``sqrt(max(0, mean(r^2 - s^2)))`` (moments) or with ``nondegenerate`` the
-    penalised mode of `excess_sd_mode`, and the factor that widens it for a new
+    sd, ``sqrt(max(0, mean(r^2 - s^2)))`` (moments), and the factor that widens it for a new
     unit when it rests on ``sources`` independent ones: Student-t with ``sources - 1``
     degrees of freedom, t_{k-1}(0.975) / 1.96 (1.6 for four, 6.5 for two). (0, 1) with
     fewer than two sources."""
@@ -91,8 +90,6 @@ def excess_sd(resid, formal, sources: int, nondegenerate: bool = False) -> tuple
 
     r, f = np.asarray(resid, dtype=float), np.asarray(formal, dtype=float)
     widen = float(stdtrit(sources - 1, 0.975)) / 1.959963984540054  # t_{k-1} over the normal quantile
-    if nondegenerate:
-        return excess_sd_mode(r, f), widen
     return math.sqrt(max(0.0, float(np.mean(r * r - f * f)))), widen
 
 

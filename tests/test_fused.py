@@ -275,7 +275,7 @@ def test_systematic_error_from_few_references_is_never_zero_and_finds_a_real_exc
     r = np.array([0.5, -0.5, 0.5, -0.5])
     assert excess_sd(r, s, 4)[0] == 0.0
     assert excess_sd_mode(r, s) == pytest.approx(0.5 / math.sqrt(math.sqrt(4) - 1), rel=0.01)
-    sd, widen = excess_sd(r, s, 4, nondegenerate=True)
+    sd, widen = excess_sd_predictive(r, s, 4)[0], excess_sd(r, s, 4)[1]
     assert sd > 0.4 and widen == pytest.approx(3.182 / 1.96, rel=1e-3)
     rng = np.random.default_rng(7)
     formal = rng.uniform(0.5, 1.5, 400)
