@@ -538,17 +538,15 @@ class FusedMethod(Method[FusedState]):
             return
         ranged = [views[sid].antenna for sid, e in tag.spins.items()
                   if e.bearing_rad is not None and "phase_range_m" in e.details]
-        if len(used) == 1 and ranged and not self._state.scene.references:
+        if ranged and not self._state.scene.references:  # (one antenna: ``used`` has fewer than two)
             z = float(ranged[0].position_m[2])
             level = Plane("antenna height", np.array([0.0, 0.0, z]), np.array([0.0, 0.0, 1.0]))
-            # raised first, so its reason is the one kept (the solve may also hold z at a bound)
+            # raised first, so its reason is the one kept (the solve may also hold z at a bound);
+            # a bearing and a phase range always give the solve a start, so the tag is located
             tag.flag("height_clamped", f"one antenna position and no reference: z = {100 * z:.0f} cm, "
                      "the antenna's height, as Wang §IV takes it; give the tag a plane, or spin from a "
                      "second position, to measure it")
             self._solve(tag, views, level)
-            if not tag.located:
-                tag.flags.remove("height_clamped")
-                del tag.reasons["height_clamped"]
             return
         tag.flag("needs_two_antennas", f"usable spins from {len(used)} antenna position(s)")
 
