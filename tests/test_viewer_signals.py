@@ -183,12 +183,17 @@ def test_a_server_started_in_a_thread_outlives_the_thread():
     assert srv.watchdog is not None and srv.watchdog.poll() is not None  # reaped too
 
 
-def test_studio_stops_on_sigterm(tmp_path):
+@pytest.mark.parametrize("settle", [True, False], ids=["idle", "while it opens its first scene"])
+def test_studio_stops_on_sigterm(tmp_path, settle):
+    """Idle, or at once after it prints its address, while it still opens its first scene: a
+    signal raised as KeyboardInterrupt there was swallowed by ``import trimesh`` (it catches
+    BaseException) when it landed in it, and the studio ran on (CI hung on it)."""
     pytest.importorskip("viser")
     port = sinks.free_port()
     proc, _ = _start(["studio", "--port", str(port), "--work", str(tmp_path / "work")], "ANTspin studio:")
     try:
-        _wait_listening(port)
+        if settle:
+            _wait_listening(port)
     except BaseException:
         _reap(proc)
         raise
