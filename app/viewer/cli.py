@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import threading
 from pathlib import Path
 
 from antspin.methods import DEFAULT_METHOD
@@ -122,14 +123,14 @@ def cmd_view(args: argparse.Namespace) -> int:
 
     # SIGTERM (and SIGHUP) end it as Ctrl-C does: the recording is flushed and disconnected,
     # then the server we started is stopped, and its ports are free when we exit.
-    with sinks.interrupt_on_signals():
+    with sinks.interrupt_on_signals() as signalled:
         try:
-            return _view(args)
+            return _view(args, signalled)
         except KeyboardInterrupt:
             return 130
 
 
-def _view(args: argparse.Namespace) -> int:
+def _view(args: argparse.Namespace, signalled: threading.Event) -> int:
     import rerun as rr  # noqa: F401
 
     from antspin.capture import Capture, read_capture
@@ -206,7 +207,7 @@ def _view(args: argparse.Namespace) -> int:
         print(where, flush=True)
         if server is not None:
             with sinks.stop_on_signals() as stop:  # Ctrl-C: the way to end --serve, not an error
-                while server.alive() and not stop.is_set():
+                while server.alive() and not stop.is_set() and not signalled.is_set():
                     stop.wait(0.5)
                 sinks.close(rec, server)  # flush and disconnect, then stop the server
                 server = rec = None

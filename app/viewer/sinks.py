@@ -257,12 +257,14 @@ def close(rec, server: RerunProcess | None = None, timeout_s: float = 30.0) -> N
 _GRACEFUL = (signal.SIGTERM, signal.SIGHUP) if hasattr(signal, "SIGHUP") else (signal.SIGTERM,)
 
 
-def interrupt_on_sigterm() -> Callable[[], None]:
+def interrupt_on_sigterm(signalled: threading.Event | None = None) -> Callable[[], None]:
     """From now on SIGTERM and SIGHUP raise `KeyboardInterrupt` in the main thread, as Ctrl-C
     does, so ``finally`` blocks run and the servers we started are stopped (by default
     Python dies of them at once). Only the first raises; later ones are ignored while we
-    shut down. Signals someone set to be ignored (``nohup``) stay ignored. Returns a
-    function that restores the previous handlers. Does nothing outside the main thread."""
+    shut down. ``signalled`` is set first: code that catches BaseException (``import
+    trimesh`` does) can swallow the interrupt, and the caller can still see it came. Signals
+    someone set to be ignored (``nohup``) stay ignored. Returns a function that restores the
+    previous handlers. Does nothing outside the main thread."""
     if threading.current_thread() is not threading.main_thread():
         return lambda: None
     previous: dict[int, object] = {}
@@ -273,6 +275,8 @@ def interrupt_on_sigterm() -> Callable[[], None]:
         if fired:
             return
         fired = True
+        if signalled is not None:
+            signalled.set()
         raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
 
     for sig in _GRACEFUL:
@@ -309,11 +313,13 @@ def stop_on_signals() -> Iterator[threading.Event]:
 
 
 @contextlib.contextmanager
-def interrupt_on_signals() -> Iterator[None]:
-    """`interrupt_on_sigterm` for the duration of a ``with`` block."""
-    restore = interrupt_on_sigterm()
+def interrupt_on_signals() -> Iterator[threading.Event]:
+    """`interrupt_on_sigterm` for the duration of a ``with`` block; yields the event a signal
+    sets, so a wait after it ends even if the interrupt itself was swallowed."""
+    signalled = threading.Event()
+    restore = interrupt_on_sigterm(signalled)
     try:
-        yield
+        yield signalled
     finally:
         restore()
 
