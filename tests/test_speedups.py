@@ -4,7 +4,8 @@ recorded before them (tests/data/estimates-before-speedups.json, written by the 
 Chung et al.'s prior, `antspin.robust.excess_sd_mode`, and when its solve began at the best
 height of a scan, `FusedMethod._best_height`; its flags when the covariance took the moment
 estimate, `antspin.robust.excess_sd_predictive`; its wang-room estimates when it took Wang §IV's
-case, `FusedMethod.locate_3d`: changes of method, not of speed).
+case, `FusedMethod.locate_3d`; its paper-2d-sample estimates when its references lost the
+phase of the scene's image paths, `FusedMethod._multipath`: changes of method, not of speed).
 Closed-form steps must agree to 1e-9; the iterative solves (scipy's least_squares stops at
 a relative tolerance of 1e-8) to 1e-6."""
 

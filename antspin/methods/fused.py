@@ -43,16 +43,18 @@ capture, not a flag on each tag.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import coupling
+from .. import coupling, multipath
 from .. import geometry as geo
 from ..capture import Capture
 from ..estimate import SpinEstimate, TagEstimate
 from ..lobe import LobeFit, LobeShape, calibrate_shape, fit_lobes, pattern_db, pattern_slope_db
+from ..multipath import GammaFit
 from ..pathloss import PatternPathLoss, fit_pattern_pathloss
 from ..phase_ranging import (
     CarrierOffsets,
@@ -100,7 +102,8 @@ class FusedOptions(MethodOptions):
     longer a shelf position), and the capture warned ``positions_uncertain`` where the
     median tag is beyond it. ``coupling``: once every target is placed, the RSSI its close
     neighbours take from each tag and reference (`antspin.coupling`) enters the path loss,
-    and the targets are solved again."""
+    and the targets are solved again. ``multipath``: with three references or more, their
+    carrier offsets lose the phase the scene's reflectors add (`antspin.multipath`)."""
 
     min_carriers: int = 5
     min_carriers_uncalibrated: int = 2
@@ -110,6 +113,7 @@ class FusedOptions(MethodOptions):
     tolerance_m: float = 0.15
     uncertain_m: float = 0.5
     coupling: bool = True
+    multipath: bool = True
 
 
 @dataclass
@@ -141,6 +145,8 @@ class SpinCalibration:
     offsets: dict[str, CarrierOffsets]  # by reference EPC: its own carrier offsets
     reference_sigma_db: float  # median residual scale of the references' lobe fits
     references: list[str] = field(default_factory=list)
+    #: the shared reflection coefficient its references' carrier offsets were corrected for
+    multipath: GammaFit | None = None
 
 
 @dataclass(frozen=True)
@@ -288,8 +294,47 @@ class FusedMethod(Method[FusedState]):
         fitted = [r for r in refs if lobes[r.epc].fit is not None]
         timing = self._timing(view, fitted, lobes, exclude=None)
         offsets = self._offsets(view, fitted, lobes)
+        mp = self._multipath(view, fitted, lobes, offsets, scene, shape.q) if self.options.multipath else None
+        if mp is not None:
+            offsets = mp[1]
         ref_sigma = float(np.median([lobes[r.epc].fit.sigma_db for r in fitted])) if fitted else math.nan
-        return lobes, SpinCalibration(shape, timing, offsets, ref_sigma, [r.epc for r in fitted])
+        return lobes, SpinCalibration(shape, timing, offsets, ref_sigma, [r.epc for r in fitted],
+                                      mp[0] if mp is not None else None)
+
+    def _multipath(self, view: SpinView, refs: list[Tag], lobes: dict[str, TagLobe],
+                   offsets: dict[str, CarrierOffsets], scene: Scene, q: float
+                   ) -> tuple[GammaFit, dict[str, CarrierOffsets]] | None:
+        """The references' carrier offsets without the phase the scene's reflectors add to each
+        (`antspin.multipath`): their positions are known, so their image paths are, up to
+        the shared Gamma fitted on their leave-one-out ranges. A target's own image paths
+        are left to the systematic error: they depend on where it is, by a phase that turns
+        every half wavelength of excess path. None where the fit is not significant."""
+        used = [r for r in refs if r.epc in offsets]
+        if len(used) < 3:
+            return None
+        reflectors = multipath.scene_reflectors(scene)
+        res, shifts, paths = [], [], {}
+        for r in used:
+            got = self._range(lobes[r.epc].phases, offsets, exclude=r.epc, fit=lobes[r.epc].fit)
+            centre = view.antenna.phase_centre_m(self._true_bearing(view.antenna, r))
+            paths[r.epc] = multipath.image_paths(view.antenna, centre, r.position_m, q, reflectors, scene)
+            if got is None:
+                continue
+            excess, rel = paths[r.epc]
+            f = lobes[r.epc].phases.f_hz
+            res.append(got[0] - reference_distance(view.antenna, r))
+            shifts.append([float(multipath.apparent_shift_m(excess, rel, g, f)[0])
+                           for g in multipath.GAMMA_GRID])
+        fit = multipath.fit_gamma(np.array(res), np.array(shifts)) if len(res) >= 3 else None
+        if fit is None:
+            return None
+        out = dict(offsets)
+        for r in used:
+            off = offsets[r.epc]
+            excess, rel = paths[r.epc]
+            extra = multipath.extra_phase_rad(excess, rel, fit.gamma, off.f_hz)[0]
+            out[r.epc] = dataclasses.replace(off, offset_rad=off.offset_rad - extra)
+        return fit, out
 
     def _target_ranges(self, lobes: dict[str, TagLobe], cal: SpinCalibration, scene: Scene) -> dict:
         """Every target's phase range in one spin (`_ranges`), by EPC: against each reference's
@@ -494,6 +539,10 @@ class FusedMethod(Method[FusedState]):
                                phase_rejected_mhz=rejected, phase_jumps_undone=lobe.phases.jumps,
                                phase_spread_mhz=max(g.spread_mhz for g in ranges),
                                phase_reference_spread_m=spread)
+            mp = cal.multipath  # the references' offsets were corrected for the room's image paths
+            if mp is not None:
+                est.details.update(multipath_gamma=mp.gamma,
+                                   multipath_reference_rms_m=[mp.rms_before_m, mp.rms_after_m])
             if len(rejected) > 0.25 * (carriers + len(rejected)):
                 tag.flag("phase_multipath", f"spin {sid}: {len(rejected)} of {carriers + len(rejected)} "
                          "carriers off the phase line (multipath)")

@@ -1,0 +1,221 @@
+"""The range a phase slope reads too long or too short because of the room's specular reflectors.
+
+A phase range is the slope of phase against carrier frequency: the group delay of the whole
+channel, not of the line of sight. One specular reflector adds an image path (the image
+method: the tag mirrored in the reflector's plane) and the one-way channel becomes
+
+    h(f) = h_0(f) (1 + sum_k u_k(f)),   u_k = Gamma_k a_k (d_0 / d_k) exp(-j 2 pi f (d_k - d_0) / c)
+
+with ``a_k`` the reader pattern's amplitude towards the image over that towards the tag.
+The reader reports ``-arg h^2`` (Shen Eq. 2 plus the reflectors), so the slope over the
+carriers read shifts the range by the line fitted through ``-2 arg(1 + sum u_k)``
+(`apparent_shift_m`). Two-ray ground reflection: Rappaport, "Wireless Communications",
+2nd ed., §4.6; its effect on backscatter phase ranging: Zhou & Griffin, IEEE AWPL 11, 2012,
+§III (multipath is the dominant error of the slope).
+
+The reflectors are what the scene declares (`scene_reflectors`): the floor (the room's
+floor, else z = 0), the room's ceiling and walls, and each shelf's face towards the
+antennas. Their reflection coefficient is not known: one real coefficient shared by all
+is fitted on the references (`fit_gamma`), whose distances are known.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .phase_ranging import ROUND_TRIP_RAD_PER_HZ_M, SPEED_OF_LIGHT_M_S
+from .scene import Antenna, Scene
+
+#: Largest |Gamma| fitted: concrete and plaster reflect 0.3-0.6 at UHF (ITU-R P.2040).
+GAMMA_MAX = 0.9
+
+
+@dataclass(frozen=True)
+class SceneReflector:
+    """A plane mirror: a point on it, its unit normal, and for a finite face its two in-plane
+    unit axes with half sizes (``inf`` for an unbounded plane)."""
+
+    id: str
+    point_m: np.ndarray
+    normal: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    half_u_m: float = math.inf
+    half_v_m: float = math.inf
+
+
+def _plane(rid: str, point, normal) -> SceneReflector:
+    n = np.asarray(normal, dtype=float)
+    n = n / np.linalg.norm(n)
+    u = np.cross([0.0, 0.0, 1.0], n) if abs(n[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    u = u / np.linalg.norm(u)
+    return SceneReflector(rid, np.asarray(point, dtype=float), n, u, np.cross(n, u))
+
+
+def scene_reflectors(scene: Scene) -> list[SceneReflector]:
+    """The floor (the room's, else z = 0), the room's ceiling and four walls where it has one,
+    and each shelf's vertical face towards the mean antenna position."""
+    out = []
+    if scene.room is not None:
+        lo, hi = np.asarray(scene.room.min_m, dtype=float), np.asarray(scene.room.max_m, dtype=float)
+        out.append(_plane("floor", lo, [0, 0, 1]))
+        out.append(_plane("ceiling", hi, [0, 0, -1]))
+        for axis in (0, 1):
+            e = np.eye(3)[axis]
+            out.append(_plane(f"wall-{'xy'[axis]}-", lo, e))
+            out.append(_plane(f"wall-{'xy'[axis]}+", hi, -e))
+    else:
+        out.append(_plane("floor", [0.0, 0.0, 0.0], [0, 0, 1]))
+    if scene.antennas:
+        centre = np.mean([a.position_m for a in scene.antennas], axis=0)
+        for s in scene.shelves:
+            c, size = np.asarray(s.center_m, dtype=float), np.asarray(s.size_m, dtype=float)
+            ex = np.array([math.cos(s.yaw_rad), math.sin(s.yaw_rad), 0.0])
+            ey = np.array([-math.sin(s.yaw_rad), math.cos(s.yaw_rad), 0.0])
+            faces = [(ex, size[0] / 2, ey, size[1]), (-ex, size[0] / 2, ey, size[1]),
+                     (ey, size[1] / 2, ex, size[0]), (-ey, size[1] / 2, ex, size[0])]
+            n, half, u, width = max(faces, key=lambda f: float(np.dot(f[0][:2], (centre - c)[:2])))
+            out.append(SceneReflector(f"{s.id}.front", c + n * half, n, u, np.array([0.0, 0.0, 1.0]),
+                                      width / 2, size[2] / 2))
+    return out
+
+
+def image_paths(antenna: Antenna, centre_m: np.ndarray, tag_m: np.ndarray, q: float,
+                reflectors: list[SceneReflector], scene: Scene | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Per reflector, the image path's excess length ``d_k - d_0`` (m) and its amplitude
+    relative to the line of sight for Gamma = 1 (``a_k d_0 / d_k``; 0 where the specular
+    point is off a finite face, antenna and tag are on opposite sides, or a leg of the path
+    crosses one of ``scene``'s shelves: a wall behind a shelf of parcels reflects nothing
+    the antenna sees). Tags (n, 3)."""
+    tag_m = np.atleast_2d(np.asarray(tag_m, dtype=float))
+    v0 = tag_m - centre_m
+    d0 = np.linalg.norm(v0, axis=1)
+    az = np.arctan2(v0[:, 1], v0[:, 0])
+    el = antenna.tilt_rad  # the boresight faces the tag in azimuth (the lobe's peak), tilted
+    bore = np.stack([np.cos(az) * math.cos(el), np.sin(az) * math.cos(el),
+                     np.full(az.shape, math.sin(el))], axis=1)
+    g0 = _pattern_amplitude_rows(v0 / d0[:, None], bore, q)
+    boxes = _boxes(scene) if scene is not None else []
+    excess = np.zeros((tag_m.shape[0], len(reflectors)))
+    rel = np.zeros_like(excess)
+    for k, r in enumerate(reflectors):
+        hq = (tag_m - r.point_m) @ r.normal
+        hp = float((centre_m - r.point_m) @ r.normal)
+        image = tag_m - 2 * hq[:, None] * r.normal
+        v1 = image - centre_m
+        d1 = np.linalg.norm(v1, axis=1)
+        ok = (hq * hp > 0) & (np.abs(hq) > 1e-3)
+        # the specular point: where the antenna-to-image line crosses the plane
+        s = hp / np.maximum(hp - (image - r.point_m) @ r.normal, 1e-12)
+        spec = centre_m + s[:, None] * v1
+        if math.isfinite(r.half_u_m):
+            on = spec - r.point_m
+            ok &= (np.abs(on @ r.u) <= r.half_u_m) & (np.abs(on @ r.v) <= r.half_v_m)
+        if boxes:
+            ok &= ~_blocked(np.broadcast_to(centre_m, spec.shape), spec, boxes)
+            ok &= ~_blocked(spec, tag_m, boxes)
+        g1 = _pattern_amplitude_rows(v1 / d1[:, None], bore, q)
+        excess[:, k] = d1 - d0
+        rel[:, k] = np.where(ok, g1 / np.maximum(g0, 1e-6) * d0 / d1, 0.0)
+    return excess, rel
+
+
+def _boxes(scene: Scene, shrink_m: float = 0.02) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Each shelf as (centre, rotation rows ex ey ez, half sizes less ``shrink_m``): a tag on
+    a shelf's face is not inside it."""
+    out = []
+    for s in scene.shelves:
+        c, yaw = np.asarray(s.center_m, dtype=float), s.yaw_rad
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        rot = np.array([[cy, sy, 0.0], [-sy, cy, 0.0], [0.0, 0.0, 1.0]])
+        out.append((c, rot, np.maximum(np.asarray(s.size_m, dtype=float) / 2 - shrink_m, 0.0)))
+    return out
+
+
+def _blocked(a_m: np.ndarray, b_m: np.ndarray, boxes) -> np.ndarray:
+    """Per row, whether the segment a -> b crosses a shelf (slab test; rows (n, 3))."""
+    hit = np.zeros(a_m.shape[0], dtype=bool)
+    for c, rot, half in boxes:
+        a, d = (a_m - c) @ rot.T, (b_m - a_m) @ rot.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1, t2 = (-half - a) / d, (half - a) / d
+        lo = np.where(np.isnan(t1), -np.inf, np.minimum(t1, t2))
+        hi = np.where(np.isnan(t2), np.inf, np.maximum(t1, t2))
+        inside = (np.abs(d) > 1e-12) | (np.abs(a) <= half)  # parallel to a slab: inside it or never
+        enter = np.max(np.maximum(lo, 0.0), axis=1)
+        leave = np.min(np.minimum(hi, 1.0), axis=1)
+        hit |= np.all(inside, axis=1) & (enter < leave)
+    return hit
+
+
+def _pattern_amplitude_rows(direction: np.ndarray, boresight: np.ndarray, q: float) -> np.ndarray:
+    """One-way amplitude of the two-way ``cos^q`` power pattern (`antspin.lobe.pattern_db`):
+    ``cos(x)^(q/4)``, x off boresight, nothing behind the panel; per row."""
+    c = np.clip(np.sum(direction * boresight, axis=1), 0.0, 1.0)
+    return c ** (q / 4.0)
+
+
+def extra_phase_rad(excess_m: np.ndarray, rel: np.ndarray, gamma: float | np.ndarray,
+                    f_hz: np.ndarray) -> np.ndarray:
+    """The phase the image paths add to what the reader reports, ``-2 arg(1 + sum_k gamma
+    rel_k exp(-j 2 pi f excess_k / c))`` (rad, unwrapped along ``f_hz``), per tag (rows of
+    ``excess_m``, ``rel``); ``gamma`` one for all reflectors or one each."""
+    beta = 2 * math.pi * np.asarray(f_hz, dtype=float) / SPEED_OF_LIGHT_M_S
+    u = np.einsum("nk,nkf->nf", rel * gamma, np.exp(-1j * excess_m[:, :, None] * beta[None, None, :]))
+    return np.unwrap(-2 * np.angle(1 + u), axis=1)
+
+
+def apparent_shift_m(excess_m: np.ndarray, rel: np.ndarray, gamma: float | np.ndarray,
+                     f_hz: np.ndarray) -> np.ndarray:
+    """The range shift (m) the line fitted through `extra_phase_rad` over carriers ``f_hz``
+    reads, per tag."""
+    f = np.asarray(f_hz, dtype=float)
+    extra = extra_phase_rad(excess_m, rel, gamma, f)
+    x = f - f.mean()
+    slope = (extra - extra.mean(axis=1, keepdims=True)) @ x / max(float(x @ x), 1e-30)
+    return slope / ROUND_TRIP_RAD_PER_HZ_M
+
+
+@dataclass(frozen=True)
+class GammaFit:
+    """The reflection coefficient shared by the scene's reflectors, fitted on the references'
+    leave-one-out range residuals: the rms before and after, and how many references."""
+
+    gamma: float
+    rms_before_m: float
+    rms_after_m: float
+    references: int
+
+
+#: The grid of shared reflection coefficients searched (real: a phase of 0 or pi).
+GAMMA_GRID = np.round(np.arange(-GAMMA_MAX, GAMMA_MAX + 1e-9, 0.05), 2)
+
+
+def fit_gamma(residual_m: np.ndarray, shift_m: np.ndarray, confidence: float = 0.95) -> GammaFit | None:
+    """The shared Gamma that best explains the references' leave-one-out range residuals.
+
+    ``residual_m[i]``: reference i ranged against the others' carrier offsets, minus its
+    known distance; ``shift_m[i, g]``: its `apparent_shift_m` at ``GAMMA_GRID[g]``. Its
+    residual is modelled as its own shift minus the mean of the others' (their offsets carry
+    theirs). Least squares over the grid; None unless the fit beats Gamma = 0 by an F test
+    at ``confidence`` (one parameter, n - 1 residual degrees of freedom) or with fewer than
+    three references (two give one difference: nothing left to test it)."""
+    from scipy import stats
+
+    r = np.asarray(residual_m, dtype=float)
+    b = np.asarray(shift_m, dtype=float)
+    n = r.size
+    if n < 3:
+        return None
+    model = b - (b.sum(axis=0, keepdims=True) - b) / (n - 1)
+    cost = np.sum((r[:, None] - model) ** 2, axis=0)
+    best = int(np.argmin(cost))
+    cost0 = float(np.sum(r * r))
+    c1 = max(float(cost[best]), 1e-12)
+    if (cost0 - c1) / (c1 / (n - 1)) < stats.f.ppf(confidence, 1, n - 1):
+        return None
+    return GammaFit(float(GAMMA_GRID[best]), math.sqrt(cost0 / n), math.sqrt(c1 / n), n)

@@ -1,0 +1,118 @@
+"""`antspin.multipath`: the range shift of the scene's image paths, the shared Gamma fitted on
+the references, and `fused`'s references' carrier offsets corrected with it."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from antspin import multipath as mp
+from antspin.methods import get_method
+from antspin.phase_ranging import SPEED_OF_LIGHT_M_S
+from antspin.scene import Antenna, Room, Scene, Shelf
+from antspin.sim import load_scene, simulate
+
+SCENES = Path(__file__).resolve().parents[1] / "assets" / "scenes"
+
+F_HZ = np.arange(902.75e6, 927.3e6, 0.5e6)
+
+
+def _antenna(tilt_deg: float = 0.0) -> Antenna:
+    return Antenna("A", np.array([0.0, 0.0, 1.3]), tilt_rad=math.radians(tilt_deg))
+
+
+def test_one_weak_image_shifts_the_range_by_its_excess_times_re_u():
+    """Small Gamma, narrow band: the slope of -2 arg(1 + u) reads Delta Re(u / (1 + u)) too
+    long (the group delay of a two-ray channel)."""
+    excess, rel, gamma = np.array([[0.9]]), np.array([[0.5]]), -0.2
+    f = np.linspace(914.9e6, 915.1e6, 9)
+    u = gamma * 0.5 * np.exp(-2j * math.pi * 915e6 * 0.9 / SPEED_OF_LIGHT_M_S)
+    got = mp.apparent_shift_m(excess, rel, gamma, f)[0]
+    assert got == pytest.approx(0.9 * (u / (1 + u)).real, rel=1e-3)
+    assert mp.apparent_shift_m(excess, rel, 0.0, F_HZ)[0] == 0.0
+
+
+def test_image_paths_match_the_simulators_floor():
+    """The floor's image path, as the simulator's channel (an independent implementation of
+    the image method, with the tag's dipole pattern and its own elevation pattern) has it: the
+    same range shift to a centimetre for the median tag, a quarter of the largest shift at worst."""
+    from antspin.phase_ranging import ROUND_TRIP_RAD_PER_HZ_M
+    from antspin.sim.channel import one_way_channel
+    from antspin.sim.simulate import _Engine
+
+    scene, params = load_scene(SCENES / "courier-room.json")
+    eng = _Engine(scene, params, 0)
+    floor = [r for r in eng.reflectors if r.id == "floor"]
+    f, x = eng.hop.channels_hz, eng.spins[0]
+    mine = [r for r in mp.scene_reflectors(scene) if r.id == "floor"]
+    shifts = []
+    for k in range(0, len(eng.tags.code), 3):
+        pos = eng.tags.pos_m[k]
+        az = math.atan2(pos[1] - x.antenna.position_m[1], pos[0] - x.antenna.position_m[0])
+        c = x.antenna.phase_centre_m(az)
+        args = (c[None], np.array([az]), x.antenna.tilt_rad, x.pattern, pos[None], eng.tags.axis[k][None],
+                0.0, params.tag_pattern, f)
+        extra = np.unwrap(-np.angle((one_way_channel(*args, floor) / one_way_channel(*args, [])) ** 2))
+        xf = f - f.mean()
+        truth = (extra - extra.mean()) @ xf / (xf @ xf) / ROUND_TRIP_RAD_PER_HZ_M
+        excess, rel = mp.image_paths(x.antenna, c, pos, 6.7, mine, scene)
+        shifts.append((truth, mp.apparent_shift_m(excess, rel, floor[0].gamma.real, f)[0]))
+    s = np.array(shifts)
+    worst = np.max(np.abs(s[:, 0]))
+    assert worst > 0.08  # the floor matters here
+    assert np.median(np.abs(s[:, 0] - s[:, 1])) < 0.01
+    assert np.max(np.abs(s[:, 0] - s[:, 1])) < worst / 4
+
+
+def test_a_wall_behind_a_shelf_reflects_nothing_the_floor_does():
+    room = Room(np.array([-2.0, -2.0, 0.0]), np.array([2.0, 2.0, 3.0]))
+    shelf = Shelf("S", np.array([0.0, 1.8, 0.9]), np.array([2.4, 0.4, 1.8]))
+    scene = Scene([_antenna()], [], [], shelves=[shelf], room=room)
+    refl = mp.scene_reflectors(scene)
+    ids = [r.id for r in refl]
+    assert ids[:2] == ["floor", "ceiling"] and "S.front" in ids
+    excess, rel = mp.image_paths(scene.antennas[0], scene.antennas[0].position_m, np.array([0.3, 1.6, 0.5]),
+                                 6.7, refl, scene)
+    by = dict(zip(ids, rel[0], strict=True))
+    assert by["wall-y+"] == 0.0  # its specular point is behind the shelf
+    assert by["S.front"] == 0.0  # the tag is on that face: no image apart from it
+    assert by["floor"] > 0.1 and by["ceiling"] > 0.0
+    assert np.all(excess[0][rel[0] > 0] > 0)
+
+
+def test_fit_gamma_recovers_the_shared_coefficient_and_declines_noise():
+    rng = np.random.default_rng(3)
+    n = 8
+    shifts = np.outer(rng.normal(0, 0.2, n), mp.GAMMA_GRID)  # linear in Gamma
+    truth = int(np.argmin(np.abs(mp.GAMMA_GRID + 0.4)))
+    b = shifts[:, truth]
+    res = b - (b.sum() - b) / (n - 1) + rng.normal(0, 0.005, n)
+    fit = mp.fit_gamma(res, shifts)
+    assert fit is not None and fit.gamma == pytest.approx(-0.4, abs=0.05)
+    assert fit.rms_after_m < fit.rms_before_m / 3
+    assert mp.fit_gamma(rng.normal(0, 0.05, n), shifts) is None  # nothing it explains
+    assert mp.fit_gamma(res[:2], shifts[:2]) is None  # two references: one difference
+
+
+def test_fused_corrects_the_references_for_the_courier_rooms_floor_and_ceiling():
+    """Eight references at 0.15 and 1.45 m by the floor and under a ceiling: their own image
+    paths had bent the carrier offsets every target is ranged against. Corrected, the
+    references range among themselves to a few cm and the targets are placed better."""
+    scene, params = load_scene(SCENES / "courier-room.json")
+    cap = simulate(scene, params, seed=0)
+    truth = {t.epc: t.position_m for t in scene.targets}
+    errors = {}
+    for on in (False, True):
+        m = get_method("fused", multipath=on)
+        est = m.locate(cap)
+        errors[on] = np.mean([np.linalg.norm(t.position_m - truth[t.epc]) for t in est.tags if t.located])
+        fit = m._state.calibration["A1"].multipath
+        if on:
+            assert fit is not None and -0.8 <= fit.gamma <= -0.2 and fit.references == 8
+            assert fit.rms_after_m < fit.rms_before_m / 2
+        else:
+            assert fit is None
+    assert errors[True] < 0.85 * errors[False]
