@@ -116,8 +116,8 @@ def image_paths(antenna: Antenna, centre_m: np.ndarray, tag_m: np.ndarray, q: fl
             on = spec - r.point_m
             ok &= (np.abs(on @ r.u) <= r.half_u_m) & (np.abs(on @ r.v) <= r.half_v_m)
         if boxes:
-            ok &= ~_blocked(np.broadcast_to(centre_m, spec.shape), spec, boxes)
-            ok &= ~_blocked(spec, tag_m, boxes)
+            ok &= ~_blocked(np.broadcast_to(centre_m, spec.shape), spec, boxes, tag_m)
+            ok &= ~_blocked(spec, tag_m, boxes, tag_m)
         g1 = _pattern_amplitude_rows(v1 / d1[:, None], bore, q)
         excess[:, k] = d1 - d0
         rel[:, k] = np.where(ok, g1 / np.maximum(g0, 1e-6) * d0 / d1, 0.0)
@@ -126,7 +126,7 @@ def image_paths(antenna: Antenna, centre_m: np.ndarray, tag_m: np.ndarray, q: fl
 
 def _boxes(scene: Scene, shrink_m: float = 0.02) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Each shelf as (centre, rotation rows ex ey ez, half sizes less ``shrink_m``): a tag on
-    a shelf's face is not inside it."""
+    a shelf's face is not inside it, and a path that only grazes it is not blocked."""
     out = []
     for s in scene.shelves:
         c, yaw = np.asarray(s.center_m, dtype=float), s.yaw_rad
@@ -136,8 +136,10 @@ def _boxes(scene: Scene, shrink_m: float = 0.02) -> list[tuple[np.ndarray, np.nd
     return out
 
 
-def _blocked(a_m: np.ndarray, b_m: np.ndarray, boxes) -> np.ndarray:
-    """Per row, whether the segment a -> b crosses a shelf (slab test; rows (n, 3))."""
+def _blocked(a_m: np.ndarray, b_m: np.ndarray, boxes, tag_m: np.ndarray) -> np.ndarray:
+    """Per row, whether the segment a -> b crosses a shelf (slab test; rows (n, 3)). A shelf
+    the row's tag is inside (an open rack) blocks nothing of its paths: its line of sight
+    crosses it too."""
     hit = np.zeros(a_m.shape[0], dtype=bool)
     for c, rot, half in boxes:
         a, d = (a_m - c) @ rot.T, (b_m - a_m) @ rot.T
@@ -148,7 +150,8 @@ def _blocked(a_m: np.ndarray, b_m: np.ndarray, boxes) -> np.ndarray:
         inside = (np.abs(d) > 1e-12) | (np.abs(a) <= half)  # parallel to a slab: inside it or never
         enter = np.max(np.maximum(lo, 0.0), axis=1)
         leave = np.min(np.minimum(hi, 1.0), axis=1)
-        hit |= np.all(inside, axis=1) & (enter < leave)
+        within = np.all(np.abs((tag_m - c) @ rot.T) < half, axis=1)
+        hit |= np.all(inside, axis=1) & (enter < leave) & ~within
     return hit
 
 

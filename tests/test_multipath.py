@@ -81,6 +81,11 @@ def test_a_wall_behind_a_shelf_reflects_nothing_the_floor_does():
     assert by["S.front"] == 0.0  # the tag is on that face: no image apart from it
     assert by["floor"] > 0.1 and by["ceiling"] > 0.0
     assert np.all(excess[0][rel[0] > 0] > 0)
+    # a tag inside an open rack: the rack hides neither its floor nor its walls
+    _, rel = mp.image_paths(scene.antennas[0], scene.antennas[0].position_m, np.array([0.3, 1.8, 0.5]),
+                            6.7, refl, scene)
+    by = dict(zip(ids, rel[0], strict=True))
+    assert by["floor"] > 0.1 and by["wall-y+"] > 0.0
 
 
 def test_fit_gamma_recovers_the_shared_coefficient_and_declines_noise():
