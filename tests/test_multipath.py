@@ -121,3 +121,17 @@ def test_fused_corrects_the_references_for_the_courier_rooms_floor_and_ceiling()
         else:
             assert fit is None
     assert errors[True] < 0.85 * errors[False]
+
+
+def test_a_clicked_tag_says_its_references_were_freed_of_image_paths():
+    """The paper-2d sample's four references fit a Gamma: the tag panel (`tag_report`, the
+    studio's and Rerun's) shows it beside the phase range."""
+    import antspin
+    from app.viewer.model import tag_report
+
+    sample = Path(__file__).resolve().parents[1] / "captures" / "paper-2d-sample"
+    est = antspin.locate(antspin.read_capture(sample))
+    tag = next(t for t in est.tags if t.located)
+    gamma = tag.spins["A1"].details["multipath_gamma"]
+    text = tag_report(tag, "fused")
+    assert "phase range" in text and f"image paths taken out (Γ {gamma:+.2f})" in text

@@ -334,6 +334,13 @@ def tag_report(tag: TagEstimate, method: str = "", pending: bool = False) -> str
             parts.append("refs " + ", ".join(short_epc(e) for e in d["references"]))
         if "path_loss_exponent" in d:
             parts.append(f"n = {d['path_loss_exponent']:.2f}")
+        if "phase_range_m" in d:  # fused
+            rejected = len(d.get("phase_rejected_mhz", ()))
+            parts.append(f"phase range {_cm(d['phase_range_m'])} ± {_cm(d.get('phase_range_sd_m'))} over "
+                         f"{d.get('phase_carriers', '?')} carriers"
+                         + (f" ({rejected} off the line)" if rejected else ""))
+        if "multipath_gamma" in d:
+            parts.append(f"references' image paths taken out (Γ {d['multipath_gamma']:+.2f})")
         if "theta_e_deg" in d:
             parts.append(f"θ_in {d['theta_in_deg'] % 360:.1f}°, θ_out {d['theta_out_deg'] % 360:.1f}°, "
                          f"θ_e {d['theta_e_deg'] % 360:.1f}°")
