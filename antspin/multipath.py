@@ -110,7 +110,7 @@ def image_paths(antenna: Antenna, centre_m: np.ndarray, tag_m: np.ndarray, q: fl
         d1 = np.linalg.norm(v1, axis=1)
         ok = (hq * hp > 0) & (np.abs(hq) > 1e-3)
         # the specular point: where the antenna-to-image line crosses the plane
-        s = hp / np.maximum(hp - (image - r.point_m) @ r.normal, 1e-12)
+        s = abs(hp) / np.maximum(abs(hp) + np.abs(hq), 1e-12)
         spec = centre_m + s[:, None] * v1
         if math.isfinite(r.half_u_m):
             on = spec - r.point_m
@@ -120,7 +120,8 @@ def image_paths(antenna: Antenna, centre_m: np.ndarray, tag_m: np.ndarray, q: fl
             ok &= ~_blocked(spec, tag_m, boxes, tag_m)
         g1 = _pattern_amplitude_rows(v1 / d1[:, None], bore, q)
         excess[:, k] = d1 - d0
-        rel[:, k] = np.where(ok, g1 / np.maximum(g0, 1e-6) * d0 / d1, 0.0)
+        # a tag outside the main lobe (g0 ~ 0) is not read on its peak: no ratio to take
+        rel[:, k] = np.where(ok & (g0 > 1e-3), g1 / np.maximum(g0, 1e-3) * d0 / d1, 0.0)
     return excess, rel
 
 
@@ -198,27 +199,30 @@ class GammaFit:
 GAMMA_GRID = np.round(np.arange(-GAMMA_MAX, GAMMA_MAX + 1e-9, 0.05), 2)
 
 
-def fit_gamma(residual_m: np.ndarray, shift_m: np.ndarray, confidence: float = 0.95) -> GammaFit | None:
+def fit_gamma(residual_m: np.ndarray, model_m: np.ndarray, confidence: float = 0.95) -> GammaFit | None:
     """The shared Gamma that best explains the references' leave-one-out range residuals.
 
-    ``residual_m[i]``: reference i ranged against the others' carrier offsets, minus its
-    known distance; ``shift_m[i, g]``: its `apparent_shift_m` at ``GAMMA_GRID[g]``. Its
-    residual is modelled as its own shift minus the mean of the others' (their offsets carry
-    theirs). Least squares over the grid; None unless the fit beats Gamma = 0 by an F test
-    at ``confidence`` (one parameter, n - 1 residual degrees of freedom) or with fewer than
-    three references (two give one difference: nothing left to test it)."""
+    ``residual_m[i]``: reference i ranged against the others' carrier offsets (combined as a
+    target's ranges are), minus its known distance; ``model_m[i, g]``: that residual as the
+    image paths at ``GAMMA_GRID[g]`` predict it, its own `apparent_shift_m` minus the same
+    combination of the others' (their offsets carry theirs). Least squares over the grid;
+    None unless the fit beats Gamma = 0 by an F test at ``confidence``: one parameter, and
+    n - 2 residual degrees of freedom, since residuals and model alike are differences
+    between references and sum to about zero. References with a residual or a model that
+    is not finite are left out; fewer than three left: None (two give one difference)."""
     from scipy import stats
 
-    r = np.asarray(residual_m, dtype=float)
-    b = np.asarray(shift_m, dtype=float)
+    r = np.asarray(residual_m, dtype=float).reshape(-1)
+    m = np.asarray(model_m, dtype=float).reshape(r.size, GAMMA_GRID.size)
+    ok = np.isfinite(r) & np.all(np.isfinite(m), axis=1)
+    r, m = r[ok], m[ok]
     n = r.size
     if n < 3:
         return None
-    model = b - (b.sum(axis=0, keepdims=True) - b) / (n - 1)
-    cost = np.sum((r[:, None] - model) ** 2, axis=0)
+    cost = np.sum((r[:, None] - m) ** 2, axis=0)
     best = int(np.argmin(cost))
     cost0 = float(np.sum(r * r))
     c1 = max(float(cost[best]), 1e-12)
-    if (cost0 - c1) / (c1 / (n - 1)) < stats.f.ppf(confidence, 1, n - 1):
+    if (cost0 - c1) / (c1 / (n - 2)) < stats.f.ppf(confidence, 1, n - 2):
         return None
     return GammaFit(float(GAMMA_GRID[best]), math.sqrt(cost0 / n), math.sqrt(c1 / n), n)

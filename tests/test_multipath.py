@@ -86,20 +86,41 @@ def test_a_wall_behind_a_shelf_reflects_nothing_the_floor_does():
                             6.7, refl, scene)
     by = dict(zip(ids, rel[0], strict=True))
     assert by["floor"] > 0.1 and by["wall-y+"] > 0.0
+    # antenna and tag both behind the rack's front face: its image path is there all the same
+    behind = Scene([Antenna("B", np.array([0.0, 3.0, 1.3]))], [], [], shelves=[shelf], room=room)
+    _, rel = mp.image_paths(behind.antennas[0], behind.antennas[0].position_m, np.array([0.3, 1.8, 0.5]),
+                            6.7, refl, behind)
+    assert dict(zip(ids, rel[0], strict=True))["S.front"] > 0.0
 
 
 def test_fit_gamma_recovers_the_shared_coefficient_and_declines_noise():
     rng = np.random.default_rng(3)
     n = 8
     shifts = np.outer(rng.normal(0, 0.2, n), mp.GAMMA_GRID)  # linear in Gamma
+    model = shifts - (shifts.sum(axis=0) - shifts) / (n - 1)  # own shift minus the others' mean
     truth = int(np.argmin(np.abs(mp.GAMMA_GRID + 0.4)))
-    b = shifts[:, truth]
-    res = b - (b.sum() - b) / (n - 1) + rng.normal(0, 0.005, n)
-    fit = mp.fit_gamma(res, shifts)
+    res = model[:, truth] + rng.normal(0, 0.005, n)
+    fit = mp.fit_gamma(res, model)
     assert fit is not None and fit.gamma == pytest.approx(-0.4, abs=0.05)
     assert fit.rms_after_m < fit.rms_before_m / 3
-    assert mp.fit_gamma(rng.normal(0, 0.05, n), shifts) is None  # nothing it explains
-    assert mp.fit_gamma(res[:2], shifts[:2]) is None  # two references: one difference
+    assert mp.fit_gamma(res[:2], model[:2]) is None  # two references: one difference
+    bad = res.copy()
+    bad[2] = np.nan  # a reference without a range is left out, not taken for Gamma = -0.9
+    assert mp.fit_gamma(bad, model).gamma == pytest.approx(-0.4, abs=0.05)
+
+
+def test_fit_gamma_keeps_its_false_alarms_to_the_tests_level():
+    """Gamma = 0 and residuals that are differences between references (they sum to zero):
+    the F test on n - 2 degrees of freedom finds a Gamma in about 5 % of draws, not more."""
+    rng = np.random.default_rng(11)
+    hits = 0
+    for n in (3, 4, 6):
+        for _ in range(300):
+            shifts = np.outer(rng.normal(0, 0.2, n), mp.GAMMA_GRID)
+            model = shifts - (shifts.sum(axis=0) - shifts) / (n - 1)
+            e = rng.normal(0, 0.05, n)
+            hits += mp.fit_gamma(e - (e.sum() - e) / (n - 1), model) is not None
+    assert hits / 900 < 0.075
 
 
 def test_fused_corrects_the_references_for_the_courier_rooms_floor_and_ceiling():

@@ -313,19 +313,26 @@ class FusedMethod(Method[FusedState]):
         if len(used) < 3:
             return None
         reflectors = multipath.scene_reflectors(scene)
-        res, shifts, paths = [], [], {}
+        shifts, paths = {}, {}
         for r in used:
-            got = self._range(lobes[r.epc].phases, offsets, exclude=r.epc, fit=lobes[r.epc].fit)
             centre = view.antenna.phase_centre_m(self._true_bearing(view.antenna, r))
             paths[r.epc] = multipath.image_paths(view.antenna, centre, r.position_m, q, reflectors, scene)
-            if got is None:
-                continue
             excess, rel = paths[r.epc]
             f = lobes[r.epc].phases.f_hz
-            res.append(got[0] - reference_distance(view.antenna, r))
-            shifts.append([float(multipath.apparent_shift_m(excess, rel, g, f)[0])
-                           for g in multipath.GAMMA_GRID])
-        fit = multipath.fit_gamma(np.array(res), np.array(shifts)) if len(res) >= 3 else None
+            shifts[r.epc] = np.array([float(multipath.apparent_shift_m(excess, rel, g, f)[0])
+                                      for g in multipath.GAMMA_GRID])
+        res, model = [], []
+        for r in used:
+            # reference r against each other's offsets, combined as `_ranges` combines them
+            pairs = self._ranges_by_reference(lobes[r.epc].phases, offsets, r.epc, lobes[r.epc].fit)
+            if not pairs:
+                continue
+            w = np.array([1.0 / g.se_m ** 2 for g in pairs.values()])
+            d = np.array([g.distance_m for g in pairs.values()])
+            theirs = np.array([shifts[e] for e in pairs])
+            res.append(float(np.sum(w * d) / np.sum(w)) - reference_distance(view.antenna, r))
+            model.append(shifts[r.epc] - w @ theirs / np.sum(w))
+        fit = multipath.fit_gamma(np.array(res), np.array(model)) if len(res) >= 3 else None
         if fit is None:
             return None
         out = dict(offsets)
@@ -393,6 +400,28 @@ class FusedMethod(Method[FusedState]):
         """`_ranges` of one tag."""
         return self._ranges([(phases, fit)], offsets, exclude, min_carriers)[0]
 
+    @staticmethod
+    def _carrier_weight(phases: CarrierPhases, fit: LobeFit | None) -> np.ndarray | None:
+        """Each carrier's weight in a phase range: a carrier in a multipath fade (its RSSI offset
+        below the others) has its phase pulled furthest by the paths that cancel it, and counts
+        less."""
+        if fit is None or not FADE_WEIGHT_DB:
+            return None
+        a = np.array([fit.carrier_offsets_db.get(f / 1e6, 0.0) for f in phases.f_hz])
+        return 10 ** (np.clip(a, -12.0, 0.0) / FADE_WEIGHT_DB)
+
+    def _ranges_by_reference(self, phases: CarrierPhases | None, offsets: dict[str, CarrierOffsets],
+                             exclude: str, fit: LobeFit | None) -> dict[str, PhaseRange]:
+        """A tag's phase range against each reference's offsets but ``exclude``'s, by EPC (those
+        that give one): what `_ranges` combines."""
+        if phases is None or not phases.carriers:
+            return {}
+        names = [epc for epc in offsets if epc != exclude]
+        weight = self._carrier_weight(phases, fit)
+        got = phase_ranges_many([phases], [offsets[e] for e in names], self.options.max_distance_m,
+                                self.options.min_carriers, carrier_weights=[weight])[0]
+        return {e: g for e, g in zip(names, got, strict=True) if g is not None}
+
     def _ranges(self, tags: list[tuple[CarrierPhases | None, LobeFit | None]],
                 offsets: dict[str, CarrierOffsets], exclude: str | None = None,
                 min_carriers: int | None = None
@@ -402,16 +431,7 @@ class FusedMethod(Method[FusedState]):
         (distance, its se, the references' spread, the ranges); None where no reference
         gives one. ``min_carriers``: default the option's."""
         use = [i for i, (ph, _) in enumerate(tags) if ph is not None and ph.carriers]
-        weights = []
-        for i in use:
-            phases, fit = tags[i]
-            weight = None
-            if fit is not None and FADE_WEIGHT_DB:
-                # a carrier in a multipath fade (its RSSI offset below the others) has its phase
-                # pulled furthest by the paths that cancel it: it counts less
-                a = np.array([fit.carrier_offsets_db.get(f / 1e6, 0.0) for f in phases.f_hz])
-                weight = 10 ** (np.clip(a, -12.0, 0.0) / FADE_WEIGHT_DB)
-            weights.append(weight)
+        weights = [self._carrier_weight(*tags[i]) for i in use]
         calibrations = [off for epc, off in offsets.items() if epc != exclude]
         every = phase_ranges_many([tags[i][0] for i in use], calibrations, self.options.max_distance_m,
                                   self.options.min_carriers if min_carriers is None else min_carriers,
