@@ -16,8 +16,9 @@ per capture (`FusedMethod.prepare`), for every spin:
    fitted to all references, the elevation pattern included, so a bottom-layer tag is
    not taken for a far one.
 4. **Phase ranging** (`antspin.phase_ranging`): per-read pi jumps undone, the reader's
-   per-carrier offsets calibrated on the references, a robust slope that rejects the
-   carriers multipath bent.
+   per-carrier offsets calibrated on the references and freed of the phase the scene's
+   specular reflectors add to each (`antspin.multipath`, `FusedMethod._multipath`), a
+   robust slope that rejects the carriers multipath bent.
 5. **Honest uncertainty**: every reference is located as if it were a target against
    the others (leave one out); the scatter beyond what the fits explain is added to every
    target's variance (`Systematic`: a random-effects estimate, kept off zero by Chung et
