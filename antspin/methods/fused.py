@@ -328,10 +328,9 @@ class FusedMethod(Method[FusedState]):
             pairs = self._ranges_by_reference(lobes[r.epc].phases, offsets, r.epc, lobes[r.epc].fit)
             if not pairs:
                 continue
-            w = np.array([1.0 / g.se_m ** 2 for g in pairs.values()])
-            d = np.array([g.distance_m for g in pairs.values()])
+            w = np.array([1.0 / g.se_m ** 2 for g in pairs.values()])  # `_combine`'s weights
             theirs = np.array([shifts[e] for e in pairs])
-            res.append(float(np.sum(w * d) / np.sum(w)) - reference_distance(view.antenna, r))
+            res.append(self._combine(list(pairs.values()))[0] - reference_distance(view.antenna, r))
             model.append(shifts[r.epc] - w @ theirs / np.sum(w))
         fit = multipath.fit_gamma(np.array(res), np.array(model)) if len(res) >= 3 else None
         if fit is None:
@@ -440,15 +439,20 @@ class FusedMethod(Method[FusedState]):
         out: list[tuple[float, float, float, list[PhaseRange]] | None] = [None] * len(tags)
         for i, got in zip(use, every, strict=True):
             got = [g for g in got if g is not None]
-            if not got:
-                continue
-            d = np.array([g.distance_m for g in got])
-            w = 1.0 / np.array([g.se_m for g in got]) ** 2
-            mean = float(np.sum(w * d) / np.sum(w))
-            se = math.sqrt(1.0 / float(np.sum(w)))
-            spread = float(np.sqrt(np.sum(w * (d - mean) ** 2) / np.sum(w))) if d.size > 1 else 0.0
-            out[i] = (mean, se, spread, got)
+            if got:
+                out[i] = self._combine(got)
         return out
+
+    @staticmethod
+    def _combine(got: list[PhaseRange]) -> tuple[float, float, float, list[PhaseRange]]:
+        """A tag's ranges against several references' offsets, combined by inverse variance:
+        (distance, its se, the references' weighted spread, the ranges)."""
+        d = np.array([g.distance_m for g in got])
+        w = 1.0 / np.array([g.se_m for g in got]) ** 2
+        mean = float(np.sum(w * d) / np.sum(w))
+        se = math.sqrt(1.0 / float(np.sum(w)))
+        spread = float(np.sqrt(np.sum(w * (d - mean) ** 2) / np.sum(w))) if d.size > 1 else 0.0
+        return mean, se, spread, got
 
     def _pathloss(self, views, lobes, calibration, scene: Scene, lost_db: dict[str, float] | None = None
                   ) -> PatternPathLoss | None:
