@@ -5,7 +5,6 @@ spin` in another where it is killed."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import random
@@ -19,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from live_noise import SPEED, fast_scene, offline_errors, within_noise_m
 
 from antspin.capture import read_capture
 from antspin.devices import open_reader, open_rotator
@@ -28,21 +28,14 @@ from antspin.emulators.llrp import LlrpEmulator
 from antspin.emulators.relay import RelayEmulator
 from antspin.emulators.world import EmulatedWorld
 from antspin.methods import get_method
-from antspin.sim import load_scene, simulate
+from antspin.sim import load_scene
 from app.bench import SCENES
 
 # devices on real time: run apart from the CPU-heavy tests (make test's second phase)
 pytestmark = pytest.mark.realtime
 
 ROOT = Path(__file__).resolve().parents[1]
-SPEED = 72.0  # deg/s: a turn in 5 s
 SEED = 3
-
-
-def fast_scene():
-    scene, params = load_scene(SCENES / "paper-2d.json")
-    spin = dataclasses.replace(scene.spins[0], t_start_s=0.0, t_end_s=360.0 / SPEED)
-    return dataclasses.replace(scene, spins=[spin]), params
 
 
 def spin_with(tmp_path: Path, name: str, reader: str = "llrp", rotator: str = "relay", fault=None,
@@ -82,13 +75,6 @@ def spin_with(tmp_path: Path, name: str, reader: str = "llrp", rotator: str = "r
     return result, read_capture(tmp_path / name)
 
 
-def offline_errors(n: int = 6) -> tuple[int, np.ndarray]:
-    """The fewest located and the mean errors of the same scene simulated offline, seeds 0..n-1."""
-    scene, params = fast_scene()
-    runs = [get_method("paper").locate(simulate(scene, params, seed=s)).summary() for s in range(n)]
-    return min(r["located"] for r in runs), np.array([r["mean_error_m"] for r in runs])
-
-
 @pytest.mark.parametrize("reader,rotator", [("llrp", "grbl"), ("m100", "relay")])
 def test_a_whole_spin_locates_as_well_as_the_offline_simulation(tmp_path, reader, rotator):
     result, cap = spin_with(tmp_path, "live", reader, rotator)
@@ -98,7 +84,7 @@ def test_a_whole_spin_locates_as_well_as_the_offline_simulation(tmp_path, reader
     assert live["located"] >= fewest - 2
     # within noise: at 72 deg/s one spin's mean error varies by ~12 cm from seed to seed,
     # and a live spin is one more draw of the same physics
-    assert live["mean_error_m"] < errors.mean() + 2 * errors.std()
+    assert live["median_error_m"] < within_noise_m(errors), (live["median_error_m"], np.round(errors, 3))
     if rotator == "grbl":  # the encoder's angles are in motion.csv, from 0 to the whole turn
         t, az = cap.motion["A"]
         assert len(t) > 20 and np.degrees(np.ptp(np.unwrap(az))) == pytest.approx(360.0, abs=2.0)

@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+from live_noise import SPEED, fast_scene, offline_errors, within_noise_m
 
 from antspin.capture import read_capture
 from antspin.devices import DeviceError, open_reader, open_rotator
@@ -19,20 +20,11 @@ from antspin.emulators.relay import RelayEmulator
 from antspin.emulators.world import EmulatedWorld
 from antspin.methods import get_method
 from antspin.scene import Tag
-from antspin.sim import load_scene, simulate
+from antspin.sim import simulate
 from app.bench import SCENES
 
 # devices on real time: run apart from the CPU-heavy tests (make test's second phase)
 pytestmark = pytest.mark.realtime
-
-SPEED = 72.0  # deg/s: a whole turn in 5 s
-
-
-def fast_scene(speed_deg_s: float = SPEED):
-    scene, params = load_scene(SCENES / "paper-2d.json")
-    spin = dataclasses.replace(scene.spins[0], t_start_s=0.0, t_end_s=360.0 / speed_deg_s)
-    return dataclasses.replace(scene, spins=[spin]), params
-
 
 def world_switch(world: EmulatedWorld, antenna: str = "A"):
     def switch(on: bool) -> None:
@@ -62,9 +54,10 @@ def test_a_whole_spin_is_recorded_and_located(tmp_path):
     assert len(cap.reads) == result.reads
     assert np.all((cap.reads.t_s >= spin.t_start_s) & (cap.reads.t_s <= spin.t_end_s))
     assert cap.scene.source["reader"] == "simulated (antspin.sim)"
-    est = get_method("paper").locate(cap)
-    assert est.summary()["located"] >= 36
-    assert est.summary()["median_error_m"] < 0.5
+    live = get_method("paper").locate(cap).summary()
+    fewest, errors = offline_errors()  # one more draw of the same physics, within noise
+    assert live["located"] >= fewest - 2, (live["located"], fewest)
+    assert live["median_error_m"] < within_noise_m(errors), (live["median_error_m"], np.round(errors, 3))
     # the references behind the antenna at its start could not be checked, and say so
     assert len(result.unchecked_references) == 2
 
