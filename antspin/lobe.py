@@ -45,6 +45,7 @@ FIT_DEPTH_DB = 12.0
 _MIN_HALF_WINDOW = math.radians(20.0)
 _MAX_HALF_WINDOW = math.radians(60.0)
 _EDGE = math.radians(85.0)
+_COS_EDGE = math.cos(_EDGE)
 
 
 def pattern_db(x_rad: np.ndarray, q: float) -> np.ndarray:
@@ -144,6 +145,8 @@ class _Lobes:
             carriers, self.code[i, :m] = np.unique(ci, return_inverse=True)
             self.carriers.append(carriers)
         self.width = max(c.size for c in self.carriers)
+        self.cos_az, self.sin_az = np.cos(self.az), np.sin(self.az)
+        self.one_hot = (self.code[:, :, None] == np.arange(self.width)) & self.valid[:, :, None]
 
     def carrier_index(self, centres: int) -> np.ndarray:
         """Flat index of each (lobe, centre, read) into (lobes x centres x carriers)."""
@@ -155,24 +158,40 @@ class _Lobes:
         b, p, _ = x.shape
         return np.bincount(idx, weights=x.ravel(), minlength=b * p * self.width).reshape(b, p, self.width)
 
-    def profile(self, phis: np.ndarray, q: np.ndarray, w: np.ndarray, lam: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def profile(self, phis: np.ndarray, q: np.ndarray, w: np.ndarray, lam: np.ndarray,
+                residuals: bool = False) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray]:
         """For every lobe and candidate centre (``phis``: lobes x centres): the weighted cost
         with A and the carrier offsets solved (two alternations of the ridge-regularised
-        normal equations), the residuals, A and the offsets."""
-        R = _pattern_in_place(self.az[:, None, :] - phis[:, :, None], q[:, None, None])
-        np.subtract(self.r[:, None, :], R, out=R)
+        normal equations), the residuals (``residuals``, else None), A and the offsets.
+
+        The alternations are linear in the reads, so each is done on the per-carrier sums
+        ``S_c = sum w R`` (R: the reads less the pattern), and the cost is expanded in them:
+        one pass over the reads per centre instead of six."""
+        level = np.sum(self.r * w, axis=1) / np.maximum(w.sum(axis=1), 1e-300)  # (absorbed by A)
+        # the pattern, cos(az - phi) expanded: reads lie within 90 degrees of every centre, where
+        # clipping the angle at _EDGE is clipping its cosine at cos(_EDGE)
+        R = self.cos_az[:, None, :] * np.cos(phis)[:, :, None]
+        R += self.sin_az[:, None, :] * np.sin(phis)[:, :, None]
+        np.maximum(R, _COS_EDGE, out=R)
+        np.log10(R, out=R)
+        R *= 10.0 * q[:, None, None]
+        np.subtract((self.r - level[:, None])[:, None, :], R, out=R)
         sw = w.sum(axis=1)[:, None]
-        idx = self.carrier_index(phis.shape[1])
-        wc = self.by_carrier(w[:, None, :], self.carrier_index(1))  # weight per carrier
-        A = np.einsum("bpn,bn->bp", R, w) / sw
+        wc = self.by_carrier(w[:, None, :], self.carrier_index(1))  # weight per carrier (b x 1 x C)
+        S = np.matmul(R, self.one_hot * w[:, :, None])  # sum of w R by carrier (b x p x C)
+        den = wc + lam[:, None, None]
+        A = S.sum(axis=2) / sw
+        A0 = A
         for _ in range(2):
-            a = self.by_carrier((R - A[:, :, None]) * w[:, None, :], idx) / (wc + lam[:, None, None])
-            offset = a.ravel()[idx].reshape(R.shape)  # each read's carrier offset
-            A = np.einsum("bpn,bn->bp", R - offset, w) / sw
-        e = R - A[:, :, None] - offset
-        cost = np.einsum("bpn,bn->bp", e * e, w) + lam[:, None] * np.sum(a * a, axis=2)
-        return cost, e, A, a
+            a = (S - wc * A[:, :, None]) / den
+            A = A0 - np.sum(wc * a, axis=2) / sw
+        fit = A[:, :, None] + a  # the model less the pattern, by carrier
+        cost = (np.einsum("bpn,bpn,bn->bp", R, R, w) - 2.0 * np.sum(fit * S, axis=2)
+                + np.sum(wc * fit * fit, axis=2) + lam[:, None] * np.sum(a * a, axis=2))
+        e = None
+        if residuals:
+            e = R - np.take_along_axis(fit, np.broadcast_to(self.code[:, None, :], R.shape), axis=2)
+        return cost, e, A + level[:, None], a
 
 
 def _vertices(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -260,7 +279,7 @@ def _fit_batch(lobes: _Lobes, guess: np.ndarray, q: np.ndarray, half: np.ndarray
         lam = (sigma / CARRIER_OFFSET_SD_DB) ** 2
         cost = lobes.profile(phis, q, wi, lam)[0]
         phi = _vertices(phis, cost)
-        cost1, e1, A1, a1 = lobes.profile(phi[:, None], q, wi, lam)
+        cost1, e1, A1, a1 = lobes.profile(phi[:, None], q, wi, lam, residuals=True)
         used = wi > 0
         sigma = masked_mad_sigma(e1[:, 0], used, floor=0.1)
         w = huber_weights(e1[:, 0], sigma[:, None]) * valid

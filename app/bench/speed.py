@@ -52,10 +52,19 @@ def _write_floor(table, file: Path) -> None:
 _FLOOR_PROCESS = "import sys, pyarrow.csv as c; c.read_csv(sys.argv[1])"
 
 
-def _process_s(argv: list[str]) -> float:
+def _process_s(argv: list[str], env: dict[str, str] | None = None) -> float:
     t0 = time.perf_counter()
-    subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     return time.perf_counter() - t0
+
+
+def _cached_bytecode_env(cache: Path) -> dict[str, str]:
+    """The environment with Python's bytecode cached in ``cache``: a process is timed as an
+    installed program runs, not compiling its modules on every start (as it does where
+    PYTHONDONTWRITEBYTECODE is set, e.g. in CI containers)."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env["PYTHONPYCACHEPREFIX"] = str(cache)
+    return env
 
 
 def _antspin() -> list[str]:
@@ -72,18 +81,22 @@ def bench_processes(folder: Path, n_reads: int, repeat: int = 5) -> str:
     runs += [(f"`antspin locate --method {m}`", ["locate", str(folder), "--method", m, "--json", "-"],
               n_reads) for m in ("paper", "multichannel", "fused")]
     rows, few = [], max(1, repeat // 2)
-    for label, args, n in runs:
-        times, floors = [], []
-        for _ in range(few if "fused" in label else repeat):
-            floors.append(_process_s(floor_argv))
-            times.append(_process_s(_antspin() + args))
-        rows.append((label, statistics.median(times), n, statistics.median(floors)))
+    with tempfile.TemporaryDirectory() as cache:
+        env = _cached_bytecode_env(Path(cache))
+        for label, args, n in runs:
+            _process_s(_antspin() + args, env)  # fills the bytecode cache; not timed
+            times, floors = [], []
+            for _ in range(few if "fused" in label else repeat):
+                floors.append(_process_s(floor_argv, env))
+                times.append(_process_s(_antspin() + args, env))
+            rows.append((label, statistics.median(times), n, statistics.median(floors)))
     lines = [f"### Whole processes, {n_reads:,} reads, medians of {repeat} runs (`fused`: of {few})",
              "", "| command | seconds | reads/s | floor s | x floor |", "|---|---:|---:|---:|---:|"]
     lines += [f"| {label} | {dt:.3f} | {(f'{n / dt:,.0f}' if n else '')} | {fl:.3f} | {dt / fl:.1f} |"
               for label, dt, n, fl in rows]
     lines += ["", "Floor: a Python process that imports pyarrow and reads the same reads.csv with "
-              "`pyarrow.csv.read_csv`, run in turn with each command."]
+              "`pyarrow.csv.read_csv`, run in turn with each command. Both with Python's bytecode "
+              "cached, after one untimed run of each command."]
     return "\n".join(lines)
 
 
