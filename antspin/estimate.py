@@ -53,6 +53,8 @@ FLAGS = {
     "lobe_noisy": "the reads scatter about the antenna pattern far more than the references' do",
     "lobe_distorted": "the lobe's centre moves when only its top is fitted: multipath bends the lobe",
     "lobe_asymmetric": "one skirt of the lobe is well above the pattern: shadowing or a reflection",
+    "lobe_reflected": "the scene's reflectors lift one side of the lobe, so its centre may sit off the "
+                      "tag's bearing",
     "phase_multipath": "many carriers' phases lie off the range line: multipath near the tag",
     "phase_uncalibrated": "no reference to calibrate the carriers' phase offsets; one offset assumed",
     "ranges_disagree": "the boresight RSSI and the phase range disagree beyond their errors",

@@ -45,6 +45,8 @@ class SceneReflector:
     v: np.ndarray
     half_u_m: float = math.inf
     half_v_m: float = math.inf
+    #: the scene shelf whose face it is: no mirror for a tag inside that shelf (an open rack)
+    shelf: str | None = None
 
 
 def _plane(rid: str, point, normal) -> SceneReflector:
@@ -57,7 +59,8 @@ def _plane(rid: str, point, normal) -> SceneReflector:
 
 def scene_reflectors(scene: Scene) -> list[SceneReflector]:
     """The floor (the room's, else z = 0), the room's ceiling and four walls where it has one,
-    and each shelf's vertical face towards the mean antenna position."""
+    and each shelf's vertical face towards the mean antenna position, where that position is
+    in front of it. A face mirrors nothing for a tag inside its shelf (an open rack, `_images`)."""
     out = []
     if scene.room is not None:
         lo, hi = np.asarray(scene.room.min_m, dtype=float), np.asarray(scene.room.max_m, dtype=float)
@@ -78,30 +81,27 @@ def scene_reflectors(scene: Scene) -> list[SceneReflector]:
             faces = [(ex, size[0] / 2, ey, size[1]), (-ex, size[0] / 2, ey, size[1]),
                      (ey, size[1] / 2, ex, size[0]), (-ey, size[1] / 2, ex, size[0])]
             n, half, u, width = max(faces, key=lambda f: float(np.dot(f[0][:2], (centre - c)[:2])))
+            if float(np.dot(n[:2], (centre - c)[:2])) <= half:
+                continue  # the antennas are not in front of any face (they stand beside or inside it)
             out.append(SceneReflector(f"{s.id}.front", c + n * half, n, u, np.array([0.0, 0.0, 1.0]),
-                                      width / 2, size[2] / 2))
+                                      width / 2, size[2] / 2, s.id))
     return out
 
 
-def image_paths(antenna: Antenna, centre_m: np.ndarray, tag_m: np.ndarray, q: float,
-                reflectors: list[SceneReflector], scene: Scene | None = None
-                ) -> tuple[np.ndarray, np.ndarray]:
-    """Per reflector, the image path's excess length ``d_k - d_0`` (m) and its amplitude
-    relative to the line of sight for Gamma = 1 (``a_k d_0 / d_k``; 0 where the specular
-    point is off a finite face, antenna and tag are on opposite sides, or a leg of the path
-    crosses one of ``scene``'s shelves: a wall behind a shelf of parcels reflects nothing
-    the antenna sees). Tags (n, 3)."""
-    tag_m = np.atleast_2d(np.asarray(tag_m, dtype=float))
+def _images(centre_m: np.ndarray, tag_m: np.ndarray, reflectors: list[SceneReflector], scene: Scene | None
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per tag (rows of ``tag_m``) and reflector: the image path's excess length (m), its
+    spreading ``d_0 / d_k`` (0 where the path does not exist: the specular point off a
+    finite face, antenna and tag on opposite sides, a leg across one of ``scene``'s
+    shelves), and the unit directions from ``centre_m`` to the tag (n, 3) and to each
+    image (n, k, 3)."""
     v0 = tag_m - centre_m
     d0 = np.linalg.norm(v0, axis=1)
-    az = np.arctan2(v0[:, 1], v0[:, 0])
-    el = antenna.tilt_rad  # the boresight faces the tag in azimuth (the lobe's peak), tilted
-    bore = np.stack([np.cos(az) * math.cos(el), np.sin(az) * math.cos(el),
-                     np.full(az.shape, math.sin(el))], axis=1)
-    g0 = _pattern_amplitude_rows(v0 / d0[:, None], bore, q)
     boxes = _boxes(scene) if scene is not None else []
+    box_of = {sh.id: box for sh, box in zip(scene.shelves, boxes, strict=True)} if boxes else {}
     excess = np.zeros((tag_m.shape[0], len(reflectors)))
-    rel = np.zeros_like(excess)
+    spread = np.zeros_like(excess)
+    towards = np.zeros((tag_m.shape[0], len(reflectors), 3))
     for k, r in enumerate(reflectors):
         hq = (tag_m - r.point_m) @ r.normal
         hp = float((centre_m - r.point_m) @ r.normal)
@@ -118,11 +118,71 @@ def image_paths(antenna: Antenna, centre_m: np.ndarray, tag_m: np.ndarray, q: fl
         if boxes:
             ok &= ~_blocked(np.broadcast_to(centre_m, spec.shape), spec, boxes, tag_m)
             ok &= ~_blocked(spec, tag_m, boxes, tag_m)
-        g1 = _pattern_amplitude_rows(v1 / d1[:, None], bore, q)
+        if r.shelf in box_of:
+            c, rot, half = box_of[r.shelf]
+            ok &= ~np.all(np.abs((tag_m - c) @ rot.T) < half, axis=1)
         excess[:, k] = d1 - d0
+        spread[:, k] = np.where(ok, d0 / d1, 0.0)
+        towards[:, k] = v1 / d1[:, None]
+    return excess, spread, v0 / d0[:, None], towards
+
+
+def _boresight(azimuth_rad: np.ndarray, tilt_rad: float) -> np.ndarray:
+    az = np.asarray(azimuth_rad, dtype=float)
+    return np.stack([np.cos(az) * math.cos(tilt_rad), np.sin(az) * math.cos(tilt_rad),
+                     np.full(az.shape, math.sin(tilt_rad))], axis=-1)
+
+
+def image_paths(antenna: Antenna, centre_m: np.ndarray, tag_m: np.ndarray, q: float,
+                reflectors: list[SceneReflector], scene: Scene | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Per reflector, the image path's excess length ``d_k - d_0`` (m) and its amplitude
+    relative to the line of sight for Gamma = 1 (``a_k d_0 / d_k``; 0 where the specular
+    point is off a finite face, antenna and tag are on opposite sides, or a leg of the path
+    crosses one of ``scene``'s shelves: a wall behind a shelf of parcels reflects nothing
+    the antenna sees), with the antenna turned to the tag (its lobe's peak). Tags (n, 3)."""
+    tag_m = np.atleast_2d(np.asarray(tag_m, dtype=float))
+    excess, spread, to_tag, to_image = _images(centre_m, tag_m, reflectors, scene)
+    bore = _boresight(np.arctan2(to_tag[:, 1], to_tag[:, 0]), antenna.tilt_rad)
+    g0 = _pattern_amplitude_rows(to_tag, bore, q)
+    rel = np.zeros_like(excess)
+    for k in range(len(reflectors)):
+        g1 = _pattern_amplitude_rows(to_image[:, k], bore, q)
         # a tag outside the main lobe (g0 ~ 0) is not read on its peak: no ratio to take
-        rel[:, k] = np.where(ok & (g0 > 1e-3), g1 / np.maximum(g0, 1e-3) * d0 / d1, 0.0)
+        rel[:, k] = np.where(g0 > 1e-3, g1 / np.maximum(g0, 1e-3) * spread[:, k], 0.0)
     return excess, rel
+
+
+def lobe_bias_rad(antenna: Antenna, centre_m: np.ndarray, tag_m: np.ndarray, q: float,
+                  reflectors: list[SceneReflector], scene: Scene | None, gamma: float, f_hz: np.ndarray,
+                  half_window_rad: float, step_rad: float = math.radians(1.0)) -> float:
+    """How far the image paths move the centre of a tag's lobe (rad, + counter-clockwise).
+
+    As the antenna turns through the lobe (boresight psi), each image keeps its direction
+    while the antenna's gain towards it and towards the tag change: the two-way RSSI gains
+    ``40 lg |1 + u(psi, f)|``, ``u = sum_k Gamma a_k(psi) (d_0 / d_k) exp(-j 2 pi f (d_k - d_0) / c)``,
+    and a reflection on one side lifts that side of the lobe. The shift is the Gauss-Newton
+    step of the lobe fit (`antspin.lobe`) for that extra gain over the fitted window, with
+    what the carriers' offsets and the boresight RSSI absorb taken out (reads spread evenly
+    over the window and the carriers ``f_hz``). Image method: Rappaport, "Wireless
+    Communications", 2nd ed., §4.6."""
+    tag = np.atleast_2d(np.asarray(tag_m, dtype=float))
+    excess, spread, to_tag, to_image = _images(centre_m, tag, reflectors, scene)
+    if not np.any(spread):
+        return 0.0
+    phi = math.atan2(to_tag[0, 1], to_tag[0, 0])
+    x = np.arange(-half_window_rad, half_window_rad + 1e-12, step_rad)
+    bore = _boresight(phi + x, antenna.tilt_rad)  # (psi, 3)
+    g0 = np.maximum(np.clip(bore @ to_tag[0], 0.0, 1.0) ** (q / 4.0), 1e-3)
+    g1 = np.clip(bore @ to_image[0].T, 0.0, 1.0) ** (q / 4.0)  # (psi, k)
+    beta = 2 * math.pi * np.asarray(f_hz, dtype=float) / SPEED_OF_LIGHT_M_S
+    phasor = spread[0][:, None] * np.exp(-1j * excess[0][:, None] * beta[None, :])  # (k, f)
+    u = gamma * (g1 / g0[:, None]) @ phasor  # (psi, f)
+    extra = 40.0 * np.log10(np.maximum(np.abs(1.0 + u), 1e-3))
+    extra -= extra.mean(axis=0, keepdims=True)  # each carrier's offset, and A, take its mean
+    slope = 10.0 * q / math.log(10.0) * np.tan(x)  # d pattern(psi - phi) / d phi
+    slope -= slope.mean()
+    return float(slope @ extra.mean(axis=1) / max(float(slope @ slope), 1e-30))
 
 
 def _boxes(scene: Scene, shrink_m: float = 0.02) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:

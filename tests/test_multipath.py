@@ -86,11 +86,10 @@ def test_a_wall_behind_a_shelf_reflects_nothing_the_floor_does():
                             6.7, refl, scene)
     by = dict(zip(ids, rel[0], strict=True))
     assert by["floor"] > 0.1 and by["wall-y+"] > 0.0
-    # antenna and tag both behind the rack's front face: its image path is there all the same
-    behind = Scene([Antenna("B", np.array([0.0, 3.0, 1.3]))], [], [], shelves=[shelf], room=room)
-    _, rel = mp.image_paths(behind.antennas[0], behind.antennas[0].position_m, np.array([0.3, 1.8, 0.5]),
-                            6.7, refl, behind)
-    assert dict(zip(ids, rel[0], strict=True))["S.front"] > 0.0
+    assert by["S.front"] == 0.0  # an open rack's face is no surface to the tags inside it
+    # antennas beside the rack, in front of none of its faces: no face is taken for a mirror
+    beside = Scene([Antenna("B", np.array([0.0, 1.8, 1.3]))], [], [], shelves=[shelf], room=room)
+    assert "S.front" not in [r.id for r in mp.scene_reflectors(beside)]
 
 
 def test_fit_gamma_recovers_the_shared_coefficient_and_declines_noise():
@@ -156,3 +155,78 @@ def test_a_clicked_tag_says_its_references_were_freed_of_image_paths():
     gamma = tag.spins["A1"].details["multipath_gamma"]
     text = tag_report(tag, "fused")
     assert "phase range" in text and f"image paths taken out (Γ {gamma:+.2f})" in text
+
+
+def _synthetic_lobe_centre(antenna, tag, q, reflectors, scene, gamma, half_rad):
+    """The lobe fitter's centre for reads that follow the pattern plus the image paths' extra
+    two-way gain, every degree of the window on every carrier (an oracle for `lobe_bias_rad`)."""
+    from antspin.lobe import LobeShape, fit_lobes, pattern_db
+
+    phi = math.atan2(tag[1] - antenna.position_m[1], tag[0] - antenna.position_m[0])
+    psi = phi + np.radians(np.arange(-60.0, 60.1, 1.0))
+    extra = np.zeros((psi.size, F_HZ.size))
+    for i, p in enumerate(psi):  # one boresight at a time: the image paths' gains as the antenna turns
+        bore = np.array([math.cos(p), math.sin(p), 0.0])
+        excess, spread, to_tag, to_image = mp._images(antenna.position_m, tag[None], reflectors, scene)
+        g0 = max(float(to_tag[0] @ bore), 0.0) ** (q / 4)
+        g1 = np.clip(to_image[0] @ bore, 0.0, 1.0) ** (q / 4)
+        turn = np.exp(-2j * math.pi * np.outer(excess[0], F_HZ) / SPEED_OF_LIGHT_M_S)
+        u = gamma * (g1 * spread[0] / g0) @ turn
+        extra[i] = 40 * np.log10(np.abs(1 + u))
+    rssi = -50.0 + pattern_db(psi - phi, q)[:, None] + extra
+    fit = fit_lobes([(np.repeat(psi, F_HZ.size), rssi.ravel(), np.tile(F_HZ / 1e6, psi.size), phi)],
+                    [LobeShape(q)], half_windows_rad=[half_rad])[0]
+    return fit.phi_rad - phi
+
+
+def test_a_side_wall_moves_the_lobe_as_the_fitter_sees_it_and_the_floor_does_not():
+    """`lobe_bias_rad` against the lobe fitter itself on reads built from the same image paths:
+    a wall beside the tag lifts one side of its lobe and moves the centre by about what the
+    fit finds; the floor's image lies below the tag, in its azimuth, and moves nothing."""
+    antenna, q, half = _antenna(), 6.7, math.radians(45.0)
+    room = Room(np.array([-3.0, -3.0, 0.0]), np.array([1.2, 3.0, 3.0]))
+    scene = Scene([antenna], [], [], room=room)
+    tag = np.array([0.6, 1.6, 0.9])
+    every = mp.scene_reflectors(scene)
+    floor = [r for r in every if r.id == "floor"]
+    wall = [r for r in every if r.id == "wall-x+"]
+    assert mp.lobe_bias_rad(antenna, antenna.position_m, tag, q, floor, scene, -0.3, F_HZ, half) == \
+        pytest.approx(0.0, abs=1e-9)
+    for gamma in (-0.3, 0.3):
+        got = mp.lobe_bias_rad(antenna, antenna.position_m, tag, q, wall, scene, gamma, F_HZ, half)
+        fitted = _synthetic_lobe_centre(antenna, tag, q, wall, scene, gamma, half)
+        assert abs(fitted) > math.radians(0.5)  # the wall does move it
+        assert got == pytest.approx(fitted, rel=0.1), (math.degrees(got), math.degrees(fitted))
+
+
+def test_fused_counts_the_side_shelves_bend_in_the_bearings_sd():
+    """The courier room: the shelves beside a low tag lift one side of its lobe (its bearing
+    is ~6 degrees off while the references, in the corners, see nothing of it). With the bend
+    predicted from the scene's reflectors in its sd, those bearings' errors lie within two
+    sds; without, most do not."""
+    from antspin.rotation import wrap_pi
+
+    scene, params = load_scene(SCENES / "courier-room.json")
+    capture = simulate(scene, params, seed=0)
+
+    def bent_z(gamma):
+        est = get_method("fused", reflector_gamma=gamma).locate(capture)
+        z, bends = [], []
+        for t in est.tags:
+            truth = capture.scene.tag(t.epc)
+            if truth.role != "target":
+                continue
+            for e in t.spins.values():
+                d = truth.position_m - capture.scene.antennas[0].position_m
+                err = math.degrees(float(wrap_pi(e.bearing_rad - math.atan2(d[1], d[0]))))
+                bends.append(e.details.get("lobe_multipath_deg", 0.0))
+                z.append(abs(err) / e.details["bearing_sd_deg"])
+        return np.array(z), np.array(bends), est
+
+    z, bends, est = bent_z(0.3)
+    bent = np.abs(bends) > 3.0
+    assert bent.sum() >= 8
+    assert np.mean(z[bent] < 2.0) >= 0.9
+    assert any("lobe_reflected" in t.flags for t in est.tags)
+    z0, bends0, _ = bent_z(0.0)
+    assert np.all(bends0 == 0.0) and np.mean(z0[bent] < 2.0) < 0.5

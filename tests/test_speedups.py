@@ -5,7 +5,9 @@ Chung et al.'s prior, `antspin.robust.excess_sd_mode`, and when its solve began 
 height of a scan, `FusedMethod._best_height`; its flags when the covariance took the moment
 estimate, `antspin.robust.excess_sd_predictive`; its wang-room estimates when it took Wang §IV's
 case, `FusedMethod.locate_3d`; its paper-2d-sample estimates when its references lost the
-phase of the scene's image paths, `FusedMethod._multipath`: changes of method, not of speed).
+phase of the scene's image paths, `FusedMethod._multipath`; its wang-room flags when the walls'
+bend of a lobe entered the bearing's sd, `FusedMethod._bent_bearings`: changes of method, not
+of speed).
 Closed-form steps must agree to 1e-9; the iterative solves (scipy's least_squares stops at
 a relative tolerance of 1e-8) to 1e-6."""
 

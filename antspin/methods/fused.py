@@ -104,7 +104,11 @@ class FusedOptions(MethodOptions):
     median tag is beyond it. ``coupling``: once every target is placed, the RSSI its close
     neighbours take from each tag and reference (`antspin.coupling`) enters the path loss,
     and the targets are solved again. ``multipath``: with three references or more, their
-    carrier offsets lose the phase the scene's reflectors add (`antspin.multipath`)."""
+    carrier offsets lose the phase the scene's reflectors add (`antspin.multipath`).
+    ``reflector_gamma``: the |Gamma| assumed of the scene's reflectors where they bend a
+    tag's lobe (`antspin.multipath.lobe_bias_rad`), the shift taken into the bearing's sd
+    (0: not); 0.3, the middle of wood, plasterboard and concrete at UHF (ITU-R P.2040-1,
+    Table 3: relative permittivities 1.99, 2.94 and 5.31, |Gamma| 0.17-0.40 at normal incidence)."""
 
     min_carriers: int = 5
     min_carriers_uncalibrated: int = 2
@@ -115,6 +119,7 @@ class FusedOptions(MethodOptions):
     uncertain_m: float = 0.5
     coupling: bool = True
     multipath: bool = True
+    reflector_gamma: float = 0.3
 
 
 @dataclass
@@ -185,6 +190,10 @@ class FusedState:
     warnings: dict[str, str] = field(default_factory=dict)
     #: each spin's targets' phase ranges by EPC (`FusedMethod._target_ranges`)
     ranges: dict[str, dict] = field(default_factory=dict)
+    #: the scene's specular reflectors (`antspin.multipath.scene_reflectors`)
+    reflectors: list = field(default_factory=list)
+    #: (EPC, spin) -> its bearing's (sd, wide sd) in degrees before the reflectors' bend
+    unbent: dict[tuple[str, str], tuple[float, float]] = field(default_factory=dict)
 
 
 def elevation_rad(antenna: Antenna, centre_m: np.ndarray, point_m: np.ndarray) -> float:
@@ -232,7 +241,7 @@ class FusedMethod(Method[FusedState]):
         systematic = self._systematic(views, lobes, calibration, scene)
         ranges = {sid: self._target_ranges(lobes[sid], calibration[sid], scene) for sid in views}
         state = FusedState(lobes, calibration, pathloss, systematic, volume_bounds(scene), scene=scene,
-                           views=views, ranges=ranges)
+                           views=views, ranges=ranges, reflectors=multipath.scene_reflectors(scene))
         self._state = state  # the placement hooks take no state: this call's, read back there
         return state
 
@@ -695,8 +704,11 @@ class FusedMethod(Method[FusedState]):
             d = e.details
             ranged = (d["phase_range_m"], d["phase_range_sd_m"], d["phase_range_sd_wide_m"]) \
                 if "phase_range_m" in d else None
-            terms.append((ant, e, pl, ant.phase_centre_m(e.bearing_rad), math.radians(d["bearing_sd_deg"]),
-                          math.radians(d["bearing_sd_wide_deg"]), ranged))
+            # (a second pass starts from the sds before the reflectors' bend: `_bent_bearings`)
+            sd_b, sd_b_wide = state.unbent.get((tag.epc, e.spin),
+                                               (d["bearing_sd_deg"], d["bearing_sd_wide_deg"]))
+            terms.append((ant, e, pl, ant.phase_centre_m(e.bearing_rad), math.radians(sd_b),
+                          math.radians(sd_b_wide), ranged))
 
         def residuals(p, wide=False):
             out = [] if normal is None else [float(normal @ (p - plane.point_m)) / PLANE_SD_M]
@@ -757,6 +769,9 @@ class FusedMethod(Method[FusedState]):
 
         sol = least_squares(residuals, x0, jac=jacobian, bounds=(lo, hi), loss="soft_l1", f_scale=2.0,
                             method="trf")
+        if self._bent_bearings(terms, sol.x, state, tag.epc):  # solved again with the bearings' new weights
+            sol = least_squares(residuals, sol.x, jac=jacobian, bounds=(lo, hi), loss="soft_l1", f_scale=2.0,
+                                method="trf")
         p = sol.x
         tag.position_m = p
         dof = sol.fun.size - 3
@@ -781,6 +796,29 @@ class FusedMethod(Method[FusedState]):
             tag.flag("height_clamped", f"z held at the {self.options.branch} branch's bound, the antennas' "
                      "height: the range is too short for the bearing to reach the tag's side of it")
         self._after_solve(tag, obs, p, cov, chi2, dof, state, lost, rssi_sd)
+
+    def _bent_bearings(self, terms: list, p: np.ndarray, state: FusedState, epc: str) -> bool:
+        """How far the scene's reflectors move each spin's lobe centre for a tag at ``p``
+        (`antspin.multipath.lobe_bias_rad`, every reflector at ``reflector_gamma``), kept in
+        the spin's details; a bearing whose shift is a fair part of its sd has the shift added
+        to its sd (and its wide sd), in ``terms``. Whether any was."""
+        gamma = self.options.reflector_gamma
+        if not gamma or not state.reflectors:
+            return False
+        changed = False
+        for i, (ant, e, pl, c, sd_b, sd_b_wide, ranged) in enumerate(terms):
+            cal, fit = state.calibration[e.spin], state.lobes[e.spin][epc].fit
+            carriers = np.array(sorted(fit.carrier_offsets_db)) * 1e6
+            bend = multipath.lobe_bias_rad(ant, c, p, cal.shape.q, state.reflectors, state.scene, -gamma,
+                                           carriers, cal.shape.half_window_rad)
+            e.details["lobe_multipath_deg"] = math.degrees(bend)
+            if abs(bend) > 0.25 * sd_b:
+                terms[i] = (ant, e, pl, c, math.hypot(sd_b, bend), math.hypot(sd_b_wide, bend), ranged)
+                state.unbent.setdefault((epc, e.spin), (math.degrees(sd_b), math.degrees(sd_b_wide)))
+                e.details.update(bearing_sd_deg=math.degrees(terms[i][4]),
+                                 bearing_sd_wide_deg=math.degrees(terms[i][5]))
+                changed = True
+        return changed
 
     @staticmethod
     def _best_height(residuals, x0: np.ndarray, z_lo: float, z_hi: float) -> float:
@@ -808,6 +846,12 @@ class FusedMethod(Method[FusedState]):
                 tag.flag("lobe_distorted", f"spin {e.spin}: the lobe's centre moves "
                          f"{e.details['lobe_top_shift_deg']:+.1f}° when only its top is fitted (multipath or "
                          f"shadowing bends it), {100 * sideways:.0f} cm at the tag")
+            bent = math.radians(abs(e.details.get("lobe_multipath_deg", 0.0))) * e.distance_m
+            if bent > self.options.tolerance_m / 2:
+                tag.flag("lobe_reflected", f"spin {e.spin}: the scene's reflectors lift one side of the lobe "
+                         f"and would move its centre {e.details['lobe_multipath_deg']:+.1f}° at |Γ| "
+                         f"{self.options.reflector_gamma:g}, {100 * bent:.0f} cm at the tag; counted in the "
+                         "bearing's sd")
             if pl is not None:
                 pred = pl.predict_dbm(ant.id, e.distance_m, elevation_rad(ant, c, p)) - lost
                 z = (e.peak_rssi_dbm - pred) / rssi_sd
