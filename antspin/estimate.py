@@ -76,6 +76,8 @@ WARNINGS = {
     "references_disagree": "the references, located as targets, miss their positions beyond their fits",
     "positions_uncertain": "the median 95 % error radius of the capture's tags is over the method's "
                            "limit (`fused`'s uncertain_m, half a metre)",
+    "lobes_reflected": "the scene's reflectors may bend most tags' lobes by more than half a shelf slot "
+                       "at the tags: bearings count it, so the ellipses along the faces are wide",
     "errors_unmeasured": "no spin read two references: nothing measured the errors the fits cannot see, "
                          "so no covariance is given",
 }

@@ -153,8 +153,41 @@ def image_paths(antenna: Antenna, centre_m: np.ndarray, tag_m: np.ndarray, q: fl
     return excess, rel
 
 
+def _lobe_paths(antenna: Antenna, centre_m: np.ndarray, tag_m: np.ndarray, q: float,
+                reflectors: list[SceneReflector], scene: Scene | None, f_hz: np.ndarray,
+                half_window_rad: float, step_rad: float):
+    """Per vertical reflector, ``u_k(psi, f)`` for Gamma = 1 over the lobe's window (k, psi,
+    f), and the lobe model's d/d phi over the window (psi); None where no image path is
+    there. A horizontal mirror's image lies in the tag's azimuth: it lifts both sides of
+    the lobe alike and is left out."""
+    reflectors = [r for r in reflectors if abs(float(r.normal[2])) < 0.99]
+    if not reflectors:
+        return None
+    tag = np.atleast_2d(np.asarray(tag_m, dtype=float))
+    excess, spread, to_tag, to_image = _images(centre_m, tag, reflectors, scene)
+    if not np.any(spread):
+        return None
+    phi = math.atan2(to_tag[0, 1], to_tag[0, 0])
+    x = np.arange(-half_window_rad, half_window_rad + 1e-12, step_rad)
+    bore = _boresight(phi + x, antenna.tilt_rad)  # (psi, 3)
+    g0 = np.maximum(np.clip(bore @ to_tag[0], 0.0, 1.0) ** (q / 4.0), 1e-3)
+    g1 = np.clip(bore @ to_image[0].T, 0.0, 1.0) ** (q / 4.0)  # (psi, k)
+    beta = 2 * math.pi * np.asarray(f_hz, dtype=float) / SPEED_OF_LIGHT_M_S
+    phasor = spread[0][:, None] * np.exp(-1j * excess[0][:, None] * beta[None, :])  # (k, f)
+    u = (g1 / g0[:, None]).T[:, :, None] * phasor[:, None, :]  # (k, psi, f)
+    slope = 10.0 * q / math.log(10.0) * np.tan(x)  # d pattern(psi - phi) / d phi
+    return u, slope - slope.mean()
+
+
+def _centre_shift(extra_db: np.ndarray, slope: np.ndarray) -> np.ndarray:
+    """The lobe fit's Gauss-Newton step for an extra gain (..., psi, f) in dB: each carrier's
+    offset, and A, take its mean over the window."""
+    extra = extra_db - extra_db.mean(axis=-2, keepdims=True)
+    return extra.mean(axis=-1) @ slope / max(float(slope @ slope), 1e-30)
+
+
 def lobe_bias_rad(antenna: Antenna, centre_m: np.ndarray, tag_m: np.ndarray, q: float,
-                  reflectors: list[SceneReflector], scene: Scene | None, gamma: float, f_hz: np.ndarray,
+                  reflectors: list[SceneReflector], scene: Scene | None, gamma: complex, f_hz: np.ndarray,
                   half_window_rad: float, step_rad: float = math.radians(1.0)) -> float:
     """How far the image paths move the centre of a tag's lobe (rad, + counter-clockwise).
 
@@ -166,23 +199,32 @@ def lobe_bias_rad(antenna: Antenna, centre_m: np.ndarray, tag_m: np.ndarray, q: 
     what the carriers' offsets and the boresight RSSI absorb taken out (reads spread evenly
     over the window and the carriers ``f_hz``). Image method: Rappaport, "Wireless
     Communications", 2nd ed., §4.6."""
-    tag = np.atleast_2d(np.asarray(tag_m, dtype=float))
-    excess, spread, to_tag, to_image = _images(centre_m, tag, reflectors, scene)
-    if not np.any(spread):
+    got = _lobe_paths(antenna, centre_m, tag_m, q, reflectors, scene, f_hz, half_window_rad, step_rad)
+    if got is None:
         return 0.0
-    phi = math.atan2(to_tag[0, 1], to_tag[0, 0])
-    x = np.arange(-half_window_rad, half_window_rad + 1e-12, step_rad)
-    bore = _boresight(phi + x, antenna.tilt_rad)  # (psi, 3)
-    g0 = np.maximum(np.clip(bore @ to_tag[0], 0.0, 1.0) ** (q / 4.0), 1e-3)
-    g1 = np.clip(bore @ to_image[0].T, 0.0, 1.0) ** (q / 4.0)  # (psi, k)
-    beta = 2 * math.pi * np.asarray(f_hz, dtype=float) / SPEED_OF_LIGHT_M_S
-    phasor = spread[0][:, None] * np.exp(-1j * excess[0][:, None] * beta[None, :])  # (k, f)
-    u = gamma * (g1 / g0[:, None]) @ phasor  # (psi, f)
-    extra = 40.0 * np.log10(np.maximum(np.abs(1.0 + u), 1e-3))
-    extra -= extra.mean(axis=0, keepdims=True)  # each carrier's offset, and A, take its mean
-    slope = 10.0 * q / math.log(10.0) * np.tan(x)  # d pattern(psi - phi) / d phi
-    slope -= slope.mean()
-    return float(slope @ extra.mean(axis=1) / max(float(slope @ slope), 1e-30))
+    u, slope = got
+    extra = 40.0 * np.log10(np.maximum(np.abs(1.0 + gamma * u.sum(axis=0)), 1e-3))
+    return float(_centre_shift(extra, slope))
+
+
+def lobe_bend_rms_rad(antenna: Antenna, centre_m: np.ndarray, tag_m: np.ndarray, q: float,
+                      reflectors: list[SceneReflector], scene: Scene | None, gamma: float, f_hz: np.ndarray,
+                      half_window_rad: float, step_rad: float = math.radians(1.0)) -> float:
+    """`lobe_bias_rad`'s RMS over the phase of each image path against the direct one.
+
+    That phase turns by 2 pi every wavelength of excess path, a few centimetres of the tag's
+    position: where the position is known to a decimetre it is unknown, and the shift with
+    it (its sign included). To first order in ``u`` the gain is ``(40 / ln 10) Re u``, so
+    each reflector's shift is ``A_k cos(theta_k + ...)``, ``A_k^2`` the sum of the squared
+    shifts of ``Re u_k`` and ``Im u_k``; over independent uniform phases the mean square is
+    ``sum A_k^2 / 2``."""
+    got = _lobe_paths(antenna, centre_m, tag_m, q, reflectors, scene, f_hz, half_window_rad, step_rad)
+    if got is None:
+        return 0.0
+    u, slope = got
+    db = 40.0 / math.log(10.0) * abs(gamma)
+    a2 = _centre_shift(db * u.real, slope) ** 2 + _centre_shift(db * u.imag, slope) ** 2
+    return float(math.sqrt(float(np.sum(a2)) / 2.0))
 
 
 def _boxes(scene: Scene, shrink_m: float = 0.02) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:

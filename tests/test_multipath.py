@@ -197,13 +197,20 @@ def test_a_side_wall_moves_the_lobe_as_the_fitter_sees_it_and_the_floor_does_not
         fitted = _synthetic_lobe_centre(antenna, tag, q, wall, scene, gamma, half)
         assert abs(fitted) > math.radians(0.5)  # the wall does move it
         assert got == pytest.approx(fitted, rel=0.1), (math.degrees(got), math.degrees(fitted))
+    # where the position is known to a decimetre the image's phase is not: the RMS shift over it
+    phases = np.exp(1j * np.linspace(0, 2 * math.pi, 36, endpoint=False))
+    each = [mp.lobe_bias_rad(antenna, antenna.position_m, tag, q, wall, scene, 0.1 * z, F_HZ, half)
+            for z in phases]
+    rms = mp.lobe_bend_rms_rad(antenna, antenna.position_m, tag, q, wall, scene, 0.1, F_HZ, half)
+    assert rms == pytest.approx(math.sqrt(np.mean(np.square(each))), rel=0.05)
+    assert mp.lobe_bend_rms_rad(antenna, antenna.position_m, tag, q, floor, scene, 0.3, F_HZ, half) == 0.0
 
 
 def test_fused_counts_the_side_shelves_bend_in_the_bearings_sd():
     """The courier room: the shelves beside a low tag lift one side of its lobe (its bearing
     is ~6 degrees off while the references, in the corners, see nothing of it). With the bend
-    predicted from the scene's reflectors in its sd, those bearings' errors lie within two
-    sds; without, most do not."""
+    the scene's reflectors may cause in its sd, those bearings' errors lie within two sds;
+    without, most do not."""
     from antspin.rotation import wrap_pi
 
     scene, params = load_scene(SCENES / "courier-room.json")
@@ -219,7 +226,7 @@ def test_fused_counts_the_side_shelves_bend_in_the_bearings_sd():
             for e in t.spins.values():
                 d = truth.position_m - capture.scene.antennas[0].position_m
                 err = math.degrees(float(wrap_pi(e.bearing_rad - math.atan2(d[1], d[0]))))
-                bends.append(e.details.get("lobe_multipath_deg", 0.0))
+                bends.append(e.details.get("lobe_bend_deg", 0.0))
                 z.append(abs(err) / e.details["bearing_sd_deg"])
         return np.array(z), np.array(bends), est
 
@@ -227,6 +234,7 @@ def test_fused_counts_the_side_shelves_bend_in_the_bearings_sd():
     bent = np.abs(bends) > 3.0
     assert bent.sum() >= 8
     assert np.mean(z[bent] < 2.0) >= 0.9
-    assert any("lobe_reflected" in t.flags for t in est.tags)
+    # most of the room's tags are bent: one warning on the capture, not a flag on each
+    assert "lobes_reflected" in est.warnings and not any("lobe_reflected" in t.flags for t in est.tags)
     z0, bends0, _ = bent_z(0.0)
     assert np.all(bends0 == 0.0) and np.mean(z0[bent] < 2.0) < 0.5

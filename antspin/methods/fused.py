@@ -106,7 +106,7 @@ class FusedOptions(MethodOptions):
     and the targets are solved again. ``multipath``: with three references or more, their
     carrier offsets lose the phase the scene's reflectors add (`antspin.multipath`).
     ``reflector_gamma``: the |Gamma| assumed of the scene's reflectors where they bend a
-    tag's lobe (`antspin.multipath.lobe_bias_rad`), the shift taken into the bearing's sd
+    tag's lobe (`antspin.multipath.lobe_bend_rms_rad`), the shift taken into the bearing's sd
     (0: not); 0.3, the middle of wood, plasterboard and concrete at UHF (ITU-R P.2040-1,
     Table 3: relative permittivities 1.99, 2.94 and 5.31, |Gamma| 0.17-0.40 at normal incidence)."""
 
@@ -798,10 +798,11 @@ class FusedMethod(Method[FusedState]):
         self._after_solve(tag, obs, p, cov, chi2, dof, state, lost, rssi_sd)
 
     def _bent_bearings(self, terms: list, p: np.ndarray, state: FusedState, epc: str) -> bool:
-        """How far the scene's reflectors move each spin's lobe centre for a tag at ``p``
-        (`antspin.multipath.lobe_bias_rad`, every reflector at ``reflector_gamma``), kept in
-        the spin's details; a bearing whose shift is a fair part of its sd has the shift added
-        to its sd (and its wide sd), in ``terms``. Whether any was."""
+        """How far the scene's reflectors may move each spin's lobe centre for a tag near
+        ``p`` (`antspin.multipath.lobe_bend_rms_rad`: RMS over the image paths' phases, which
+        a decimetre of position leaves unknown; every reflector at ``reflector_gamma``), kept
+        in the spin's details; a bearing whose shift is a fair part of its sd has the shift
+        added to its sd (and its wide sd), in ``terms``. Whether any was."""
         gamma = self.options.reflector_gamma
         if not gamma or not state.reflectors:
             return False
@@ -809,9 +810,9 @@ class FusedMethod(Method[FusedState]):
         for i, (ant, e, pl, c, sd_b, sd_b_wide, ranged) in enumerate(terms):
             cal, fit = state.calibration[e.spin], state.lobes[e.spin][epc].fit
             carriers = np.array(sorted(fit.carrier_offsets_db)) * 1e6
-            bend = multipath.lobe_bias_rad(ant, c, p, cal.shape.q, state.reflectors, state.scene, -gamma,
+            bend = multipath.lobe_bend_rms_rad(ant, c, p, cal.shape.q, state.reflectors, state.scene, gamma,
                                            carriers, cal.shape.half_window_rad)
-            e.details["lobe_multipath_deg"] = math.degrees(bend)
+            e.details["lobe_bend_deg"] = math.degrees(bend)
             if abs(bend) > 0.25 * sd_b:
                 terms[i] = (ant, e, pl, c, math.hypot(sd_b, bend), math.hypot(sd_b_wide, bend), ranged)
                 state.unbent.setdefault((epc, e.spin), (math.degrees(sd_b), math.degrees(sd_b_wide)))
@@ -846,12 +847,6 @@ class FusedMethod(Method[FusedState]):
                 tag.flag("lobe_distorted", f"spin {e.spin}: the lobe's centre moves "
                          f"{e.details['lobe_top_shift_deg']:+.1f}° when only its top is fitted (multipath or "
                          f"shadowing bends it), {100 * sideways:.0f} cm at the tag")
-            bent = math.radians(abs(e.details.get("lobe_multipath_deg", 0.0))) * e.distance_m
-            if bent > self.options.tolerance_m / 2:
-                tag.flag("lobe_reflected", f"spin {e.spin}: the scene's reflectors lift one side of the lobe "
-                         f"and would move its centre {e.details['lobe_multipath_deg']:+.1f}° at |Γ| "
-                         f"{self.options.reflector_gamma:g}, {100 * bent:.0f} cm at the tag; counted in the "
-                         "bearing's sd")
             if pl is not None:
                 pred = pl.predict_dbm(ant.id, e.distance_m, elevation_rad(ant, c, p)) - lost
                 z = (e.peak_rssi_dbm - pred) / rssi_sd
@@ -915,6 +910,36 @@ class FusedMethod(Method[FusedState]):
         along, up = scene.plane(pid).frame()
         return coupling.grid_pitch_m(on @ along, on @ up)
 
+    def _review_bends(self, tags: list[TagEstimate], state: FusedState) -> None:
+        """``lobe_reflected`` where the scene's reflectors may move a tag's lobe centre by more
+        than half ``tolerance_m`` at the tag (`_bent_bearings`), and that tag stands out (over
+        twice the capture's median); where the median tag's does, the capture's warning
+        ``lobes_reflected`` instead."""
+        sideways = {}
+        for t in tags:
+            bends = [(math.radians(e.details["lobe_bend_deg"]) * e.distance_m, e) for e in t.spins.values()
+                     if t.located and "lobe_bend_deg" in e.details and e.distance_m is not None]
+            if bends:
+                sideways[t.epc] = max(bends, key=lambda b: b[0])
+        if not sideways:
+            return
+        limit = self.options.tolerance_m / 2
+        median = float(np.median([s for s, _ in sideways.values()]))
+        if median > limit:
+            state.warnings["lobes_reflected"] = (
+                f"the scene's reflectors may move the median tag's lobe centre {100 * median:.0f} cm "
+                f"sideways (RMS at |Γ| {self.options.reflector_gamma:g}): bearings, and the ellipses along "
+                "the faces, count it")
+        for t in tags:
+            if t.epc not in sideways:
+                continue
+            s, e = sideways[t.epc]
+            if s > limit and (median <= limit or s > 2 * median):
+                t.flag("lobe_reflected", f"spin {e.spin}: the scene's reflectors lift one side of the lobe "
+                       f"and may move its centre {e.details['lobe_bend_deg']:.1f}° (RMS at |Γ| "
+                       f"{self.options.reflector_gamma:g}), {100 * s:.0f} cm at the tag; counted in the "
+                       "bearing's sd")
+
     def review(self, tags: list[TagEstimate], state: FusedState) -> None:
         """``uncertain``: a 95 % radius over twice the capture's median (the tag stands out
         from its neighbours) or over ``uncertain_m`` where the median is within it; what
@@ -939,6 +964,7 @@ class FusedMethod(Method[FusedState]):
             state.warnings["positions_uncertain"] = (
                 f"the tags' median 95 % error radius is {100 * median:.0f} cm, over {100 * limit:.0f} cm: "
                 "positions here are good to a shelf region, not a slot")
+        self._review_bends(tags, state)
         unmeasured = not state.systematic.bearings
         if unmeasured and any(t.located for t in tags):
             state.warnings["errors_unmeasured"] = (

@@ -341,8 +341,8 @@ def tag_report(tag: TagEstimate, method: str = "", pending: bool = False) -> str
             parts.append(f"phase range {_cm(d['phase_range_m'])} ± {_cm(d.get('phase_range_sd_m'))} over "
                          f"{d.get('phase_carriers', '?')} carriers"
                          + (f" ({rejected} off the line)" if rejected else ""))
-        if abs(d.get("lobe_multipath_deg", 0.0)) >= 0.5:  # fused: the scene's reflectors bend the lobe
-            parts.append(f"reflectors bend the lobe {d['lobe_multipath_deg']:+.1f}° (in the bearing's ±)")
+        if d.get("lobe_bend_deg", 0.0) >= 0.5:  # fused: the scene's reflectors may bend the lobe
+            parts.append(f"reflectors may bend the lobe {d['lobe_bend_deg']:.1f}° (in the bearing's ±)")
         if "multipath_gamma" in d:
             parts.append(f"references' image paths taken out (Γ {d['multipath_gamma']:+.2f})")
         if "theta_e_deg" in d:
