@@ -7,7 +7,8 @@ import pytest
 import synthetic as S
 
 from antspin.methods import get_method
-from antspin.methods.multichannel import channel_phasors, phase_slope_range
+from antspin.methods.multichannel import SpinPhasors, channel_phasors, phase_slope_range, phase_slope_ranges
+from antspin.reads import Reads
 
 C = 299_792_458.0
 FCC = tuple(902.75 + 0.5 * k for k in range(50))
@@ -30,6 +31,38 @@ def test_phase_slope_range_cancels_per_channel_offsets():
     # too few common carriers
     few = {k: v for k, v in list(phasors(1.0, 0.0).items())[:4]}
     assert phase_slope_range(few, phasors(0.9, 0.0), 0.9) is None
+
+
+def test_every_tags_range_at_once_is_each_ones_range():
+    """`phase_slope_ranges` of many tags (noisy phases, pi jumps, each read on its own subset of
+    carriers) against one reference equals `phase_slope_range` of each."""
+    rng = np.random.default_rng(11)
+    f = np.array(FCC)
+    reader = rng.uniform(0, 2 * np.pi, f.size)
+    distances = [0.91, *rng.uniform(0.3, 4.0, 12)]  # the reference first
+    ph, ch, who = [], [], []
+    for i, d in enumerate(distances):
+        carriers = f[rng.random(f.size) < (1.0 if i == 0 else 0.3 + 0.05 * i)]
+        for c in np.repeat(carriers, 3):
+            k = list(FCC).index(c)
+            jump = np.pi if rng.random() < 0.07 else 0.0
+            ph.append((4 * np.pi * c * 1e6 * d / C + reader[k] + i + jump + rng.normal(0, 0.1)) % (2 * np.pi))
+            ch.append(c)
+            who.append(i)
+    ph, ch, who = np.array(ph), np.array(ch), np.array(who)
+    n = ph.size
+    reads = Reads(np.arange(n, dtype=float), np.zeros(n, dtype=np.int32), who.astype(np.int32), np.zeros(n),
+                  ph, np.zeros(n), ch, ("A",), tuple(f"T{i}" for i in range(len(distances))))
+    kept = {f"T{i}": np.flatnonzero(who == i) for i in range(len(distances))}
+    table = SpinPhasors.of(reads, kept)
+    got = phase_slope_ranges(table, list(kept), "T0", 0.91)
+    ref = channel_phasors(ph[kept["T0"]], ch[kept["T0"]])
+    for epc, idx in kept.items():
+        one = phase_slope_range(channel_phasors(ph[idx], ch[idx]), ref, 0.91)
+        assert (epc in got) == (one is not None), epc
+        if one is not None:
+            assert got[epc] == pytest.approx(one, rel=1e-9, abs=1e-12), epc
+    assert len(got) >= 8
 
 
 @pytest.mark.parametrize("scene", [S.scene_2d(side_tags=True), S.scene_3d()], ids=["2d", "3d"])

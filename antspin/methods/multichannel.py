@@ -15,6 +15,8 @@ blind to pi (`channel_phasors`), and the slope of 2 (phi_T - phi_R) is found by 
 coherent search over d_T - d_R (the peak of |sum_f w(f) exp(-j 8 pi f delta / c)|,
 which needs no unwrapping and lets inconsistent carriers count less), then refined by a
 line fit. Carriers 500 kHz apart make the doubled difference ambiguous only every 75 m.
+Every tag of a spin is ranged against each reference in one search (`phase_slope_ranges`
+on the spin's `SpinPhasors`), the same numbers as one pair at a time.
 This is multi-frequency phase ranging
 (Zhou & Griffin, "Accurate phase-based ranging measurements for backscatter RFID tags",
 IEEE AWPL 11, 2012; Wang's Eq. 13 with two carriers is its two-point case). Every
@@ -52,7 +54,7 @@ from ..capture import Capture
 from ..estimate import SpinEstimate, TagEstimate
 from ..phase_ranging import SPEED_OF_LIGHT_M_S
 from ..reads import Reads
-from ..robust import correlation_inflation, excess_sd
+from ..robust import correlation_inflation, excess_sd, masked_correlation_inflation
 from ..rotation import wrap_pi
 from ..scene import Antenna, Plane, Scene, Tag
 from . import built_in_summary
@@ -124,6 +126,79 @@ def phase_slope_range(target: dict[float, complex], reference: dict[float, compl
     return reference_distance_m + delta + slope / k, slope_se / k
 
 
+@dataclass(frozen=True)
+class SpinPhasors:
+    """Every tag's doubled phasors in one spin on the carriers any of them was read on
+    (`channel_phasors` of each, as rows): ``z`` (tags x carriers, 0 where a tag has none),
+    ``have`` its mask, the carriers (MHz) and each tag's row by EPC."""
+
+    z: np.ndarray
+    have: np.ndarray
+    carriers_mhz: np.ndarray
+    row: dict[str, int]
+
+    @classmethod
+    def of(cls, reads: Reads, kept: dict[str, np.ndarray]) -> SpinPhasors:
+        """``kept``: each tag's read indices (`MultichannelMethod._kept`)."""
+        epcs = list(kept)
+        idx = np.concatenate([kept[e] for e in epcs]) if epcs else np.zeros(0, dtype=np.intp)
+        who = np.repeat(np.arange(len(epcs)), [kept[e].size for e in epcs])
+        ph, ch = reads.phase_rad[idx], reads.channel_mhz[idx]
+        ok = ~np.isnan(ph) & ~np.isnan(ch)
+        carriers, col = np.unique(ch[ok], return_inverse=True)
+        flat = who[ok] * carriers.size + col
+        size = len(epcs) * carriers.size
+        sums = np.bincount(flat, weights=np.cos(2 * ph[ok]), minlength=size) \
+            + 1j * np.bincount(flat, weights=np.sin(2 * ph[ok]), minlength=size)
+        counts = np.bincount(flat, minlength=size)
+        have = (counts > 0).reshape(len(epcs), carriers.size)
+        z = np.where(have, sums.reshape(have.shape) / np.maximum(counts.reshape(have.shape), 1), 0)
+        return cls(z, have, carriers, {e: i for i, e in enumerate(epcs)})
+
+    def channels(self, epc: str) -> int:
+        return int(self.have[self.row[epc]].sum()) if epc in self.row else 0
+
+
+def phase_slope_ranges(phasors: SpinPhasors, targets: list[str], reference: str, reference_distance_m: float,
+                       min_channels: int = 5, max_offset_m: float = 10.0
+                       ) -> dict[str, tuple[float, float]]:
+    """`phase_slope_range` of many targets against one reference of the same spin, all at
+    once (one coherent search over a matrix of carriers): by EPC, the targets that have
+    ``min_channels`` carriers in common with it."""
+    if reference not in phasors.row:
+        return {}
+    rows = [phasors.row[e] for e in targets if e in phasors.row]
+    names = [e for e in targets if e in phasors.row]
+    ref = phasors.z[phasors.row[reference]]
+    common = phasors.have[rows] & phasors.have[phasors.row[reference]][None, :]
+    n = common.sum(axis=1)
+    use = n >= min_channels
+    common, n = common[use], n[use]
+    names = [e for e, u in zip(names, use, strict=True) if u]
+    if not names:
+        return {}
+    w = np.where(common, phasors.z[np.array(rows)[use]] * np.conj(ref)[None, :], 0)
+    w = np.where(common, w / np.maximum(np.abs(w), 1e-12), 0)
+    f_hz = phasors.carriers_mhz * 1e6
+    x = np.where(common, f_hz[None, :] - (np.sum(np.where(common, f_hz, 0), axis=1) / n)[:, None], 0.0)
+    k = 8 * math.pi / SPEED_OF_LIGHT_M_S  # rad per (Hz m) of the doubled difference
+    grid = np.arange(max(-max_offset_m, 0.05 - reference_distance_m), max_offset_m + 1e-9, 0.1)
+    # |sum_f w exp(-j k x delta)| on the grid; measured from one frequency for all rows (the
+    # modulus does not depend on where f is measured from)
+    steer = np.exp(-1j * k * np.outer(grid, f_hz - f_hz.mean()))
+    delta = grid[np.argmax(np.abs(steer @ w.T), axis=0)]
+    resid = np.where(common, np.angle(w * np.exp(-1j * k * delta[:, None] * x)), 0.0)
+    centre = np.angle(np.sum(np.where(common, np.exp(1j * resid), 0), axis=1) / n)
+    resid = np.where(common, np.angle(np.exp(1j * (resid - centre[:, None]))), 0.0)
+    xx = np.sum(x * x, axis=1)
+    slope = np.sum(x * resid, axis=1) / xx
+    line = np.where(common, resid - slope[:, None] * x, 0.0)
+    dof = np.maximum(n - 2, 1)
+    slope_se = np.sqrt(np.sum(line * line, axis=1) / dof / xx * masked_correlation_inflation(line, common))
+    d = reference_distance_m + delta + slope / k
+    return {e: (float(d[i]), float(slope_se[i] / k)) for i, e in enumerate(names)}
+
+
 def vertex_time_variance(fit) -> float:
     """Variance of the parabola's vertex t* = -b / 2a: the delta method on the covariance
     of the Eq. 5–7 least squares, with the noise taken from the raw reads' residuals. A
@@ -193,7 +268,10 @@ class MultichannelState:
 
     peaks: dict[str, dict[str, SpinPeak]]
     corrections: dict[str, tuple[float, float]]
-    phasors: dict[str, dict[str, dict[float, complex]]]
+    #: by spin: every tag's phasors (`SpinPhasors`), and by reference EPC every tag's phase
+    #: range against it (`phase_slope_ranges`)
+    phasors: dict[str, SpinPhasors]
+    ranges: dict[str, dict[str, dict[str, tuple[float, float]]]]
     book: ReferenceBook
     calibration: ReferenceCalibration
     reads: Reads
@@ -217,11 +295,24 @@ class MultichannelMethod(Method[MultichannelState]):
         references = scene.references
         peaks = {sid: spin_peaks(v, capture, self.options.peaks) for sid, v in views.items()}
         corrections = {sid: self._spin_correction(v, peaks[sid], references) for sid, v in views.items()}
-        phasors: dict[str, dict[str, dict[float, complex]]] = {sid: {} for sid in views}
+        phasors = {sid: SpinPhasors.of(capture.reads, {e: self._kept(v, e, p) for e, p in peaks[sid].items()})
+                   for sid, v in views.items()}
+        ranges: dict[str, dict[str, dict[str, tuple[float, float]]]] = {sid: {} for sid in views}
         book = ReferenceBook.build(views, peaks, references)
-        calibration = self._calibrate(views, peaks, references, capture, phasors)
-        return MultichannelState(peaks, corrections, phasors, book, calibration, capture.reads, scene,
-                                 references)
+        state = MultichannelState(peaks, corrections, phasors, ranges, book, ReferenceCalibration(),
+                                  capture.reads, scene, references)
+        state.calibration = self._calibrate(views, references, state)
+        return state
+
+    def _ranges(self, state: MultichannelState, view: SpinView, reference: Tag
+                ) -> dict[str, tuple[float, float]]:
+        """Every tag's phase range in ``view``'s spin against ``reference`` (by EPC), once."""
+        sid = view.spin.id
+        if reference.epc not in state.ranges[sid]:
+            state.ranges[sid][reference.epc] = phase_slope_ranges(
+                state.phasors[sid], list(state.peaks[sid]), reference.epc,
+                reference_distance(view.antenna, reference), self.options.min_channels)
+        return state.ranges[sid][reference.epc]
 
     def _spin_correction(self, view: SpinView, peaks: dict[str, SpinPeak], refs: list[Tag]
                          ) -> tuple[float, float]:
@@ -233,10 +324,10 @@ class MultichannelMethod(Method[MultichannelState]):
         spread = float(np.std(offsets) / math.sqrt(len(offsets))) if len(offsets) > 1 else 0.0
         return float(np.median(offsets)), spread
 
-    def _calibrate(self, views: dict[str, SpinView], peaks: dict[str, dict[str, SpinPeak]],
-                   references: list[Tag], capture: Capture, phasors: dict[str, dict]
+    def _calibrate(self, views: dict[str, SpinView], references: list[Tag], state: MultichannelState
                    ) -> ReferenceCalibration:
         """Locate every reference as a target, against the capture's other references."""
+        peaks = state.peaks
         b_res, b_sd, r_res, r_sd, ranged = [], [], [], [], set()
         for sid, view in views.items():
             refs = [r for r in references if r.epc in peaks[sid] and peaks[sid][r.epc].t_s is not None]
@@ -253,13 +344,10 @@ class MultichannelMethod(Method[MultichannelState]):
                 d = r.position_m - view.antenna.position_m
                 b_res.append(float(wrap_pi(bearing - math.atan2(d[1], d[0]))))
                 b_sd.append(rate * math.sqrt(vertex_time_variance(peak.est.fit) + se * se))
-                mine = self._phasors(capture.reads, view, r.epc, peak, phasors[sid])
                 for o in refs:
                     if o.epc == r.epc:
                         continue
-                    got = phase_slope_range(mine, self._phasors(capture.reads, view, o.epc, peaks[sid][o.epc],
-                                                                phasors[sid]),
-                                            reference_distance(view.antenna, o), self.options.min_channels)
+                    got = self._ranges(state, view, o).get(r.epc)
                     if got is not None:
                         r_res.append(got[0] - reference_distance(view.antenna, r))
                         r_sd.append(got[1])
@@ -269,25 +357,20 @@ class MultichannelMethod(Method[MultichannelState]):
                                     len(b_res), len(r_res))
 
     @staticmethod
-    def _phasors(reads: Reads, view: SpinView, epc: str, peak: SpinPeak,
-                 cache: dict[str, dict[float, complex]]) -> dict[float, complex]:
-        """Per-carrier phasors of a tag's reads in one spin, once per tag and spin: those of
-        its main lobe within ``PHASE_LOBE_DEG`` of the peak when the antenna turns on its
-        axis (``arm_m`` 0: the distance, so the phase, does not change as it turns, and more
-        carriers are common to target and reference), else those of its §5.2 window."""
-        if epc not in cache:
-            idx, fit = view.reads[epc], peak.est.fit
-            if fit is None:
-                kept = idx[:0]
-            elif view.antenna.arm_m == 0 and peak.t_s is not None:
-                lo, hi = fit.window_s  # unwrapped, and holds the peak
-                t_peak = peak.t_s if lo - 1e-9 <= peak.t_s <= hi + 1e-9 else peak.t_s + fit.turn_s
-                near = np.abs(fit.t_s - t_peak) <= math.radians(PHASE_LOBE_DEG) / view.spin.rate_rad_s
-                kept = idx[fit.block & near]
-            else:
-                kept = idx[fit.kept]
-            cache[epc] = channel_phasors(reads.phase_rad[kept], reads.channel_mhz[kept])
-        return cache[epc]
+    def _kept(view: SpinView, epc: str, peak: SpinPeak) -> np.ndarray:
+        """The reads whose phases range a tag in one spin: those of its main lobe within
+        ``PHASE_LOBE_DEG`` of the peak when the antenna turns on its axis (``arm_m`` 0: the
+        distance, so the phase, does not change as it turns, and more carriers are common to
+        target and reference), else those of its §5.2 window."""
+        idx, fit = view.reads[epc], peak.est.fit
+        if fit is None:
+            return idx[:0]
+        if view.antenna.arm_m == 0 and peak.t_s is not None:
+            lo, hi = fit.window_s  # unwrapped, and holds the peak
+            t_peak = peak.t_s if lo - 1e-9 <= peak.t_s <= hi + 1e-9 else peak.t_s + fit.turn_s
+            near = np.abs(fit.t_s - t_peak) <= math.radians(PHASE_LOBE_DEG) / view.spin.rate_rad_s
+            return idx[fit.block & near]
+        return idx[fit.kept]
 
     # -------------------------------------------------------------------- per spin
 
@@ -297,7 +380,7 @@ class MultichannelMethod(Method[MultichannelState]):
         target in one spin, each with its standard deviation; path loss where no phase
         range is plausible."""
         sid = view.spin.id
-        peaks, phasors, calibration = state.peaks[sid], state.phasors[sid], state.calibration
+        peaks, calibration = state.peaks[sid], state.calibration
         mine = peaks[target.epc]
         est, spin = mine.est, view.spin
         if not raise_peak_flags(tag, est):
@@ -314,11 +397,10 @@ class MultichannelMethod(Method[MultichannelState]):
         est.details.update(time_correction_s=offset_s, bearing_sd_deg=math.degrees(bearing_sd))
         serving = state.scene.references_for(target, state.references)
         refs = [r for r in serving if r.epc in peaks and peaks[r.epc].t_s is not None]
-        mine_ph = self._phasors(state.reads, view, target.epc, mine, phasors)
+        channels = state.phasors[sid].channels(target.epc)
         ranges = []
         for r in refs:
-            got = phase_slope_range(mine_ph, self._phasors(state.reads, view, r.epc, peaks[r.epc], phasors),
-                                    reference_distance(view.antenna, r), self.options.min_channels)
+            got = self._ranges(state, view, r).get(target.epc)
             if got is not None and 0 < got[0] <= self.options.max_distance_m:
                 ranges.append(got)
         if ranges:
@@ -327,9 +409,9 @@ class MultichannelMethod(Method[MultichannelState]):
             distance = float(np.median(d))
             sd = math.hypot(float(max(np.std(d) if d.size > 1 else 0.0, np.median(se))),
                             calibration.range_sd_m)
-            est.details.update(ranging="phase", references=[r.epc for r in refs], channels=len(mine_ph))
+            est.details.update(ranging="phase", references=[r.epc for r in refs], channels=channels)
         else:
-            tag.flag("phase_unavailable", f"spin {spin.id}: {len(mine_ph)} carriers with phase, no "
+            tag.flag("phase_unavailable", f"spin {spin.id}: {channels} carriers with phase, no "
                      f"plausible phase range against {len(refs)} reference(s); ranged by path loss")
             got = range_from_references(est.peak_rssi_dbm, spin.id, serving, state.book,
                                         self.options.max_distance_m, plane=target.plane)
