@@ -82,6 +82,8 @@ class Reads:
     def group_by_tag_antenna(self) -> dict[tuple[str, str], np.ndarray]:
         """Indices of each (epc, antenna) pair's reads, in time order; one sort, no Python scan."""
         key = self.epc.astype(np.int64) * max(len(self.antenna_ids), 1) + self.antenna
+        if key.size and 0 <= int(key.min()) and int(key.max()) < 1 << 16:
+            key = key.astype(np.uint16)  # numpy's stable sort of 16-bit keys is a radix sort: 10x faster
         order = np.argsort(key, kind="stable")  # stable: keeps time order within a group
         sorted_key = key[order]
         bounds = np.flatnonzero(np.diff(sorted_key)) + 1

@@ -178,3 +178,20 @@ def test_the_solves_analytic_jacobian_is_the_residuals_derivative(monkeypatch):
     monkeypatch.setattr(scipy.optimize, "least_squares", spy)
     antspin.locate(antspin.read_capture(ROOT / "captures" / "paper-3d-sample"), method="fused")
     assert len(checked) >= 20 and max(checked) < 1e-4
+
+
+@pytest.mark.parametrize("n_tags", [300, 70_000])  # 16-bit keys (a radix sort) and wider ones
+def test_grouping_by_tag_and_antenna_keeps_each_groups_time_order(n_tags):
+    from antspin.reads import Reads
+
+    rng = np.random.default_rng(4)
+    n = 200_000
+    epc, antenna = rng.integers(0, n_tags, n).astype(np.int32), rng.integers(0, 2, n).astype(np.int32)
+    zeros = np.zeros(n)
+    reads = Reads(np.sort(rng.uniform(0, 100, n)), antenna, epc, zeros, zeros, zeros, zeros, ("A", "B"),
+                  tuple(f"T{i}" for i in range(n_tags)))
+    groups = reads.group_by_tag_antenna()
+    assert sum(g.size for g in groups.values()) == n
+    for (e, a), idx in list(groups.items())[:: max(1, len(groups) // 500)]:
+        want = np.flatnonzero((epc == int(e[1:])) & (antenna == ("A", "B").index(a)))
+        assert np.array_equal(idx, want), (e, a)
