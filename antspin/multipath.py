@@ -80,9 +80,10 @@ def scene_reflectors(scene: Scene) -> list[SceneReflector]:
             ey = np.array([-math.sin(s.yaw_rad), math.cos(s.yaw_rad), 0.0])
             faces = [(ex, size[0] / 2, ey, size[1]), (-ex, size[0] / 2, ey, size[1]),
                      (ey, size[1] / 2, ex, size[0]), (-ey, size[1] / 2, ex, size[0])]
-            n, half, u, width = max(faces, key=lambda f: float(np.dot(f[0][:2], (centre - c)[:2])))
+            # the face the antennas stand farthest in front of (its plane, not the shelf's centre)
+            n, half, u, width = max(faces, key=lambda f: float(np.dot(f[0][:2], (centre - c)[:2])) - f[1])
             if float(np.dot(n[:2], (centre - c)[:2])) <= half:
-                continue  # the antennas are not in front of any face (they stand beside or inside it)
+                continue  # the antennas stand inside the shelf's footprint: in front of no face
             out.append(SceneReflector(f"{s.id}.front", c + n * half, n, u, np.array([0.0, 0.0, 1.0]),
                                       width / 2, size[2] / 2, s.id))
     return out
@@ -157,9 +158,9 @@ def _lobe_paths(antenna: Antenna, centre_m: np.ndarray, tag_m: np.ndarray, q: fl
                 reflectors: list[SceneReflector], scene: Scene | None, f_hz: np.ndarray,
                 half_window_rad: float, step_rad: float):
     """Per vertical reflector, ``u_k(psi, f)`` for Gamma = 1 over the lobe's window (k, psi,
-    f), and the lobe model's d/d phi over the window (psi); None where no image path is
-    there. A horizontal mirror's image lies in the tag's azimuth: it lifts both sides of
-    the lobe alike and is left out."""
+    f), and the lobe model's d/d phi over the window (psi), for one tag (``tag_m``, or its
+    first row); None where no image path is there. A horizontal mirror's image lies in the
+    tag's azimuth: it lifts both sides of the lobe alike and is left out."""
     reflectors = [r for r in reflectors if abs(float(r.normal[2])) < 0.99]
     if not reflectors:
         return None

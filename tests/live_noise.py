@@ -29,11 +29,16 @@ def offline_errors(n: int = 12) -> tuple[int, np.ndarray]:
     return min(r["located"] for r in runs), np.array([r["median_error_m"] for r in runs])
 
 
-def within_noise_m(errors: np.ndarray, z: float = 3.0) -> float:
+def within_noise_m(errors: np.ndarray, false_alarm: float = 1e-3) -> float:
     """The largest median error one more draw of the same physics gives but for a false
-    alarm in about a thousand: the prediction bound of a log-normal fitted to ``errors`` (a
+    alarm of ``false_alarm``: the prediction bound of a log-normal fitted to ``errors`` (a
     spin's error is positive and skewed: medians of 0.12-0.47 m over 24 seeds of this
-    scene), ``z`` sds of the log widened for the n draws it rests on. (The mean error under
-    mean + 2 sd of six seeds, as this test first had it, failed 3 of those 24 offline spins.)"""
-    logs = np.log(errors)
-    return float(np.exp(logs.mean() + z * logs.std(ddof=1) * np.sqrt(1 + 1 / logs.size)))
+    scene), Student's t on n - 1 degrees of freedom times the log's sd widened by sqrt(1 +
+    1/n) (the mean and the sd both estimated from the n draws). (The mean error under mean +
+    2 sd of six seeds, as this test first had it, failed 3 of those 24 offline spins.)"""
+    from scipy import stats
+
+    logs = np.log(np.asarray(errors, dtype=float))
+    assert np.all(np.isfinite(logs)), errors
+    t = float(stats.t.isf(false_alarm, logs.size - 1))
+    return float(np.exp(logs.mean() + t * logs.std(ddof=1) * np.sqrt(1 + 1 / logs.size)))

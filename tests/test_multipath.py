@@ -90,6 +90,11 @@ def test_a_wall_behind_a_shelf_reflects_nothing_the_floor_does():
     # antennas beside the rack, in front of none of its faces: no face is taken for a mirror
     beside = Scene([Antenna("B", np.array([0.0, 1.8, 1.3]))], [], [], shelves=[shelf], room=room)
     assert "S.front" not in [r.id for r in mp.scene_reflectors(beside)]
+    # an antenna off the shelf's middle, but still in front of its long face: that face
+    for x in (0.0, 1.0, 1.1):
+        aisle = Scene([Antenna("C", np.array([x, 1.0, 1.3]))], [], [], shelves=[shelf], room=room)
+        front = next(r for r in mp.scene_reflectors(aisle) if r.id == "S.front")
+        assert np.allclose(front.normal, [0.0, -1.0, 0.0]) and front.point_m[1] == pytest.approx(1.6), x
 
 
 def test_fit_gamma_recovers_the_shared_coefficient_and_declines_noise():

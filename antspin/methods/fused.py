@@ -809,16 +809,19 @@ class FusedMethod(Method[FusedState]):
         changed = False
         for i, (ant, e, pl, c, sd_b, sd_b_wide, ranged) in enumerate(terms):
             cal, fit = state.calibration[e.spin], state.lobes[e.spin][epc].fit
-            carriers = np.array(sorted(fit.carrier_offsets_db)) * 1e6
+            carriers = np.array(sorted(f for f in fit.carrier_offsets_db if f > 0)) * 1e6  # (-1: no channel)
+            if not carriers.size:
+                carriers = np.array([915e6])
             bend = multipath.lobe_bend_rms_rad(ant, c, p, cal.shape.q, state.reflectors, state.scene, gamma,
                                            carriers, cal.shape.half_window_rad)
             e.details["lobe_bend_deg"] = math.degrees(bend)
             if abs(bend) > 0.25 * sd_b:
                 terms[i] = (ant, e, pl, c, math.hypot(sd_b, bend), math.hypot(sd_b_wide, bend), ranged)
                 state.unbent.setdefault((epc, e.spin), (math.degrees(sd_b), math.degrees(sd_b_wide)))
-                e.details.update(bearing_sd_deg=math.degrees(terms[i][4]),
-                                 bearing_sd_wide_deg=math.degrees(terms[i][5]))
                 changed = True
+            # what the solve weighs by (a second pass may find no bend where the first did)
+            e.details.update(bearing_sd_deg=math.degrees(terms[i][4]),
+                             bearing_sd_wide_deg=math.degrees(terms[i][5]))
         return changed
 
     @staticmethod
@@ -912,9 +915,9 @@ class FusedMethod(Method[FusedState]):
 
     def _review_bends(self, tags: list[TagEstimate], state: FusedState) -> None:
         """``lobe_reflected`` where the scene's reflectors may move a tag's lobe centre by more
-        than half ``tolerance_m`` at the tag (`_bent_bearings`), and that tag stands out (over
-        twice the capture's median); where the median tag's does, the capture's warning
-        ``lobes_reflected`` instead."""
+        than half ``tolerance_m`` at the tag (`_bent_bearings`); where the median tag's does,
+        the capture's warning ``lobes_reflected`` instead, and the flag only on a tag over
+        twice that median (as ``uncertain`` is raised)."""
         sideways = {}
         for t in tags:
             bends = [(math.radians(e.details["lobe_bend_deg"]) * e.distance_m, e) for e in t.spins.values()
