@@ -7,11 +7,20 @@ import pytest
 import synthetic as S
 
 from antspin.methods import get_method
-from antspin.methods.multichannel import SpinPhasors, channel_phasors, phase_slope_range, phase_slope_ranges
+from antspin.methods.multichannel import SpinPhasors, phase_slope_ranges
 from antspin.reads import Reads
+from antspin.robust import correlation_inflation
 
 C = 299_792_458.0
 FCC = tuple(902.75 + 0.5 * k for k in range(50))
+
+
+def _table(phase_rad, channel_mhz, who, n_tags):
+    """`SpinPhasors` of reads with tag codes ``who`` (tags "T0", "T1", ...)."""
+    n = phase_rad.size
+    reads = Reads(np.arange(n, dtype=float), np.zeros(n, dtype=np.int32), who.astype(np.int32), np.zeros(n),
+                  phase_rad, np.zeros(n), channel_mhz, ("A",), tuple(f"T{i}" for i in range(n_tags)))
+    return SpinPhasors.of(reads, {f"T{i}": np.flatnonzero(who == i) for i in range(n_tags)})
 
 
 def test_phase_slope_range_cancels_per_channel_offsets():
@@ -19,23 +28,63 @@ def test_phase_slope_range_cancels_per_channel_offsets():
     f = np.array(FCC)
     reader = rng.uniform(0, 2 * np.pi, f.size)  # the reader's own offset on each channel
 
-    def phasors(d, tag_offset):
-        ph = (4 * np.pi * f * 1e6 * d / C + reader + tag_offset) % (2 * np.pi)
-        return channel_phasors(ph, f)
+    def ranged(target, reference, carriers=f.size):
+        """(d_T, tag offset), (d_R, tag offset): T's range against R, or None."""
+        (d_t, o_t), (d_r, o_r) = target, reference
+        ph = np.concatenate([(4 * np.pi * f[:carriers] * 1e6 * d_t / C + reader[:carriers] + o_t),
+                             (4 * np.pi * f * 1e6 * d_r / C + reader + o_r)]) % (2 * np.pi)
+        who = np.r_[np.zeros(carriers, int), np.ones(f.size, int)]
+        got = phase_slope_ranges(_table(ph, np.r_[f[:carriers], f], who, 2), ["T0"], "T1", d_r)
+        return got.get("T0")
 
-    d, se = phase_slope_range(phasors(1.37, 2.0), phasors(0.91, 5.1), 0.91)
+    d, se = ranged((1.37, 2.0), (0.91, 5.1))
     assert d == pytest.approx(1.37, abs=1e-9) and se < 1e-6
     # a farther tag than the reference, and a nearer one, both unwrap
-    assert phase_slope_range(phasors(3.2, 0.3), phasors(0.91, 5.1), 0.91)[0] == pytest.approx(3.2)
-    assert phase_slope_range(phasors(0.5, 0.3), phasors(2.9, 1.0), 2.9)[0] == pytest.approx(0.5)
+    assert ranged((3.2, 0.3), (0.91, 5.1))[0] == pytest.approx(3.2)
+    assert ranged((0.5, 0.3), (2.9, 1.0))[0] == pytest.approx(0.5)
     # too few common carriers
-    few = {k: v for k, v in list(phasors(1.0, 0.0).items())[:4]}
-    assert phase_slope_range(few, phasors(0.9, 0.0), 0.9) is None
+    assert ranged((1.0, 0.0), (0.9, 0.0), carriers=4) is None
+
+
+def _channel_phasors(phase_rad, channel_mhz):
+    """The doubled phasors of one tag, as they were computed before every tag of a spin was
+    taken at once (the oracle of `SpinPhasors`)."""
+    ok = ~np.isnan(phase_rad) & ~np.isnan(channel_mhz)
+    carriers, which = np.unique(channel_mhz[ok], return_inverse=True)
+    sums = np.zeros(carriers.size, dtype=complex)
+    np.add.at(sums, which, np.exp(2j * phase_rad[ok]))
+    counts = np.bincount(which, minlength=carriers.size)
+    return {float(f): complex(z / n) for f, z, n in zip(carriers, sums, counts, strict=True)}
+
+
+def _phase_slope_range(target, reference, reference_distance_m, min_channels=5, max_offset_m=10.0):
+    """One target's range against one reference, as it was computed before every tag of a
+    spin was ranged at once (the oracle of `phase_slope_ranges`)."""
+    common = sorted(set(target) & set(reference))
+    if len(common) < min_channels:
+        return None
+    f_hz = np.array(common) * 1e6
+    x = f_hz - f_hz.mean()
+    w = np.array([target[f] * np.conj(reference[f]) for f in common])
+    w = w / np.maximum(np.abs(w), 1e-12)
+    k = 8 * math.pi / C
+    step = 0.1
+    grid = np.arange(max(-max_offset_m, 0.05 - reference_distance_m), max_offset_m + 1e-9, step)
+    turns = np.vstack([w * np.exp(-1j * k * grid[0] * x),
+                       np.broadcast_to(np.exp(-1j * k * step * x), (grid.size - 1, x.size))])
+    delta = float(grid[int(np.argmax(np.abs(np.cumprod(turns, axis=0).sum(axis=1))))])
+    resid = np.angle(w * np.exp(-1j * k * delta * x))
+    resid = np.angle(np.exp(1j * (resid - np.angle(np.mean(np.exp(1j * resid))))))
+    slope = float(np.dot(x, resid) / np.dot(x, x))
+    line = resid - slope * x
+    slope_se = math.sqrt(float(np.dot(line, line)) / max(len(common) - 2, 1) / float(np.dot(x, x))
+                         * correlation_inflation(line))
+    return reference_distance_m + delta + slope / k, slope_se / k
 
 
 def test_every_tags_range_at_once_is_each_ones_range():
     """`phase_slope_ranges` of many tags (noisy phases, pi jumps, each read on its own subset of
-    carriers) against one reference equals `phase_slope_range` of each."""
+    carriers) against one reference equals the ranges one pair at a time gave before."""
     rng = np.random.default_rng(11)
     f = np.array(FCC)
     reader = rng.uniform(0, 2 * np.pi, f.size)
@@ -50,15 +99,12 @@ def test_every_tags_range_at_once_is_each_ones_range():
             ch.append(c)
             who.append(i)
     ph, ch, who = np.array(ph), np.array(ch), np.array(who)
-    n = ph.size
-    reads = Reads(np.arange(n, dtype=float), np.zeros(n, dtype=np.int32), who.astype(np.int32), np.zeros(n),
-                  ph, np.zeros(n), ch, ("A",), tuple(f"T{i}" for i in range(len(distances))))
-    kept = {f"T{i}": np.flatnonzero(who == i) for i in range(len(distances))}
-    table = SpinPhasors.of(reads, kept)
-    got = phase_slope_ranges(table, list(kept), "T0", 0.91)
-    ref = channel_phasors(ph[kept["T0"]], ch[kept["T0"]])
-    for epc, idx in kept.items():
-        one = phase_slope_range(channel_phasors(ph[idx], ch[idx]), ref, 0.91)
+    table = _table(ph, ch, who, len(distances))
+    got = phase_slope_ranges(table, list(table.row), "T0", 0.91)
+    ref = _channel_phasors(ph[who == 0], ch[who == 0])
+    for i in range(len(distances)):
+        epc = f"T{i}"
+        one = _phase_slope_range(_channel_phasors(ph[who == i], ch[who == i]), ref, 0.91)
         assert (epc in got) == (one is not None), epc
         if one is not None:
             assert got[epc] == pytest.approx(one, rel=1e-9, abs=1e-12), epc

@@ -8,15 +8,14 @@ peaks in the same spin, the per-channel difference
     phi_T(f) - phi_R(f) = 4 pi f (d_T - d_R) / c + (theta_T - theta_R)
 
 cancels the reader's offsets; its slope across the band is 4 pi (d_T - d_R) / c
-(`phase_slope_range`). Real readers report a phase that may be off by pi on any read
+(`phase_slope_ranges`). Real readers report a phase that may be off by pi on any read
 (Impinj, "Low Level User Data Support": "PI radians of ambiguity"; ~7 % of a real R420's
 reads, shared/facts/real-reader-data.md), so every phase is doubled first: 2 phi is
-blind to pi (`channel_phasors`), and the slope of 2 (phi_T - phi_R) is found by a
+blind to pi (`SpinPhasors`), and the slope of 2 (phi_T - phi_R) is found by a
 coherent search over d_T - d_R (the peak of |sum_f w(f) exp(-j 8 pi f delta / c)|,
 which needs no unwrapping and lets inconsistent carriers count less), then refined by a
 line fit. Carriers 500 kHz apart make the doubled difference ambiguous only every 75 m.
-Every tag of a spin is ranged against each reference in one search (`phase_slope_ranges`
-on the spin's `SpinPhasors`), the same numbers as one pair at a time.
+Every tag of a spin is ranged against each reference in one search.
 This is multi-frequency phase ranging
 (Zhou & Griffin, "Accurate phase-based ranging measurements for backscatter RFID tags",
 IEEE AWPL 11, 2012; Wang's Eq. 13 with two carriers is its two-point case). Every
@@ -74,63 +73,13 @@ from .steps import (
 PHASE_LOBE_DEG = 30.0
 
 
-def channel_phasors(phase_rad: np.ndarray, channel_mhz: np.ndarray) -> dict[float, complex]:
-    """Mean of exp(2 j phi) over the reads on each carrier (NaNs dropped): the doubled
-    phase, which a reader's pi ambiguity leaves unchanged. Its magnitude (1 when the
-    reads agree) says how consistent the carrier's reads were."""
-    ok = ~np.isnan(phase_rad) & ~np.isnan(channel_mhz)
-    carriers, which = np.unique(channel_mhz[ok], return_inverse=True)
-    sums = np.zeros(carriers.size, dtype=complex)
-    np.add.at(sums, which, np.exp(2j * phase_rad[ok]))
-    counts = np.bincount(which, minlength=carriers.size)
-    return {float(f): complex(z / n) for f, z, n in zip(carriers, sums, counts, strict=True)}
-
-
-def phase_slope_range(target: dict[float, complex], reference: dict[float, complex],
-                      reference_distance_m: float, min_channels: int = 5,
-                      max_offset_m: float = 10.0) -> tuple[float, float] | None:
-    """d_T from the slope of 2 (phi_T(f) - phi_R(f)) over the carriers both were read on
-    (doubled phasors of `channel_phasors`).
-
-    The offset delta = d_T - d_R maximises |sum_f w(f) exp(-j 8 pi f delta / c)| over
-    |delta| <= ``max_offset_m`` with d_T at least 5 cm (w the per-carrier products,
-    normalised; 10 cm steps: the peak is ~3 m wide over the FCC band, and 5 cm off it the
-    phases left bend by under 0.05 rad across the band, which the line fit takes up);
-    the phases left after removing it are fitted by a line, whose slope refines delta and
-    whose residuals give its standard error. Returns (distance, standard error), or None
-    with fewer than ``min_channels`` common carriers."""
-    common = sorted(set(target) & set(reference))
-    if len(common) < min_channels:
-        return None
-    f_hz = np.array(common) * 1e6
-    x = f_hz - f_hz.mean()
-    w = np.array([target[f] * np.conj(reference[f]) for f in common])
-    w = w / np.maximum(np.abs(w), 1e-12)
-    k = 8 * math.pi / SPEED_OF_LIGHT_M_S  # rad per (Hz m) of the doubled difference
-    step = 0.1
-    grid = np.arange(max(-max_offset_m, 0.05 - reference_distance_m), max_offset_m + 1e-9, step)
-    # the sum at delta_0 + g step, from w exp(-j k x delta_0) turned by exp(-j k x step) g times
-    turns = np.vstack([w * np.exp(-1j * k * grid[0] * x),
-                       np.broadcast_to(np.exp(-1j * k * step * x), (grid.size - 1, x.size))])
-    power = np.abs(np.cumprod(turns, axis=0).sum(axis=1))
-    delta = float(grid[int(np.argmax(power))])
-    resid = np.angle(w * np.exp(-1j * k * delta * x))
-    resid = np.angle(np.exp(1j * (resid - np.angle(np.mean(np.exp(1j * resid))))))
-    slope = float(np.dot(x, resid) / np.dot(x, x))
-    line = resid - slope * x
-    dof = max(len(common) - 2, 1)
-    # multipath bends the phase smoothly across the band: residuals of neighbouring
-    # carriers err together, so the line's variance is inflated as for correlated reads
-    slope_se = math.sqrt(float(np.dot(line, line)) / dof / float(np.dot(x, x))
-                         * correlation_inflation(line))
-    return reference_distance_m + delta + slope / k, slope_se / k
-
-
 @dataclass(frozen=True)
 class SpinPhasors:
-    """Every tag's doubled phasors in one spin on the carriers any of them was read on
-    (`channel_phasors` of each, as rows): ``z`` (tags x carriers, 0 where a tag has none),
-    ``have`` its mask, the carriers (MHz) and each tag's row by EPC."""
+    """Every tag's doubled phasors in one spin on the carriers any of them was read on: per
+    tag and carrier the mean of exp(2 j phi) over its reads (NaNs dropped), the doubled
+    phase, which a reader's pi ambiguity leaves unchanged (its magnitude, 1 when the reads
+    agree, says how consistent the carrier's reads were). ``z`` (tags x carriers, 0 where a
+    tag has none), ``have`` its mask, the carriers (MHz) and each tag's row by EPC."""
 
     z: np.ndarray
     have: np.ndarray
@@ -162,9 +111,18 @@ class SpinPhasors:
 def phase_slope_ranges(phasors: SpinPhasors, targets: list[str], reference: str, reference_distance_m: float,
                        min_channels: int = 5, max_offset_m: float = 10.0
                        ) -> dict[str, tuple[float, float]]:
-    """`phase_slope_range` of many targets against one reference of the same spin, all at
-    once (one coherent search over a matrix of carriers): by EPC, the targets that have
-    ``min_channels`` carriers in common with it."""
+    """d_T of many targets from the slope of 2 (phi_T(f) - phi_R(f)) over the carriers each
+    shares with one reference R of the same spin (`SpinPhasors`), all in one coherent
+    search over a matrix of carriers.
+
+    The offset delta = d_T - d_R maximises |sum_f w(f) exp(-j 8 pi f delta / c)| over
+    |delta| <= ``max_offset_m`` with d_T at least 5 cm (w the per-carrier products,
+    normalised; 10 cm steps: the peak is ~3 m wide over the FCC band, and 5 cm off it the
+    phases left bend by under 0.05 rad across the band, which the line fit takes up);
+    the phases left after removing it are fitted by a line, whose slope refines delta and
+    whose residuals give its standard error (inflated for correlated neighbouring
+    carriers: multipath bends the phase smoothly across the band). By EPC, (distance,
+    standard error) of the targets with ``min_channels`` carriers in common with R."""
     if reference not in phasors.row:
         return {}
     rows = [phasors.row[e] for e in targets if e in phasors.row]
