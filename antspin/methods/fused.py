@@ -191,7 +191,7 @@ class FusedState:
     #: each spin's targets' phase ranges by EPC (`FusedMethod._target_ranges`)
     ranges: dict[str, dict] = field(default_factory=dict)
     #: the scene's specular reflectors (`antspin.multipath.scene_reflectors`)
-    reflectors: list = field(default_factory=list)
+    reflectors: list[multipath.SceneReflector] = field(default_factory=list)
     #: (EPC, spin) -> its bearing's (sd, wide sd) in degrees before the reflectors' bend
     unbent: dict[tuple[str, str], tuple[float, float]] = field(default_factory=dict)
 
@@ -232,16 +232,17 @@ class FusedMethod(Method[FusedState]):
         """Lobes of every tag of every spin, each spin's calibration on its references, the
         path loss over all of them and the leave-one-out systematic error (module docstring)."""
         scene = capture.scene
+        reflectors = multipath.scene_reflectors(scene)
         lobes: dict[str, dict[str, TagLobe]] = {}
         calibration: dict[str, SpinCalibration] = {}
         for sid, view in views.items():
             peaks = spin_peaks(view, capture, self.options.peaks)
-            lobes[sid], calibration[sid] = self._spin(view, capture, peaks)
+            lobes[sid], calibration[sid] = self._spin(view, capture, peaks, reflectors)
         pathloss = self._pathloss(views, lobes, calibration, scene)
         systematic = self._systematic(views, lobes, calibration, scene)
         ranges = {sid: self._target_ranges(lobes[sid], calibration[sid], scene) for sid in views}
         state = FusedState(lobes, calibration, pathloss, systematic, volume_bounds(scene), scene=scene,
-                           views=views, ranges=ranges, reflectors=multipath.scene_reflectors(scene))
+                           views=views, ranges=ranges, reflectors=reflectors)
         self._state = state  # the placement hooks take no state: this call's, read back there
         return state
 
@@ -270,8 +271,8 @@ class FusedMethod(Method[FusedState]):
         ch = capture.reads.channel_mhz[idx][block]
         return az, r, ch, guess, t, idx[block]
 
-    def _spin(self, view: SpinView, capture: Capture, peaks: dict[str, SpinPeak]
-              ) -> tuple[dict[str, TagLobe], SpinCalibration]:
+    def _spin(self, view: SpinView, capture: Capture, peaks: dict[str, SpinPeak],
+              reflectors: list[multipath.SceneReflector]) -> tuple[dict[str, TagLobe], SpinCalibration]:
         scene, reads = capture.scene, capture.reads
         inputs = {epc: self._lobe_reads(view, capture, p, epc) for epc, p in peaks.items()}
         refs = [r for r in scene.references if inputs.get(r.epc) is not None and r.position_m is not None]
@@ -304,7 +305,8 @@ class FusedMethod(Method[FusedState]):
         fitted = [r for r in refs if lobes[r.epc].fit is not None]
         timing = self._timing(view, fitted, lobes, exclude=None)
         offsets = self._offsets(view, fitted, lobes)
-        mp = self._multipath(view, fitted, lobes, offsets, scene, shape.q) if self.options.multipath else None
+        mp = self._multipath(view, fitted, lobes, offsets, scene, shape.q, reflectors) \
+            if self.options.multipath else None
         if mp is not None:
             offsets = mp[1]
         ref_sigma = float(np.median([lobes[r.epc].fit.sigma_db for r in fitted])) if fitted else math.nan
@@ -312,7 +314,8 @@ class FusedMethod(Method[FusedState]):
                                       mp[0] if mp is not None else None)
 
     def _multipath(self, view: SpinView, refs: list[Tag], lobes: dict[str, TagLobe],
-                   offsets: dict[str, CarrierOffsets], scene: Scene, q: float
+                   offsets: dict[str, CarrierOffsets], scene: Scene, q: float,
+                   reflectors: list[multipath.SceneReflector]
                    ) -> tuple[GammaFit, dict[str, CarrierOffsets]] | None:
         """The references' carrier offsets without the phase the scene's reflectors add to each
         (`antspin.multipath`): their positions are known, so their image paths are, up to
@@ -322,7 +325,6 @@ class FusedMethod(Method[FusedState]):
         used = [r for r in refs if r.epc in offsets]
         if len(used) < 3:
             return None
-        reflectors = multipath.scene_reflectors(scene)
         shifts, paths = {}, {}
         for r in used:
             centre = view.antenna.phase_centre_m(self._true_bearing(view.antenna, r))
