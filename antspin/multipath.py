@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .phase_ranging import ROUND_TRIP_RAD_PER_HZ_M, SPEED_OF_LIGHT_M_S
+from .robust import student_t_quantile
 from .scene import Antenna, Scene
 
 #: Largest |Gamma| fitted: concrete and plaster reflect 0.3-0.6 at UHF (ITU-R P.2040).
@@ -313,8 +314,6 @@ def fit_gamma(residual_m: np.ndarray, model_m: np.ndarray, confidence: float = 0
     n - 2 residual degrees of freedom, since residuals and model alike are differences
     between references and sum to about zero. References with a residual or a model that
     is not finite are left out; fewer than three left: None (two give one difference)."""
-    from scipy import stats
-
     r = np.asarray(residual_m, dtype=float).reshape(-1)
     m = np.asarray(model_m, dtype=float).reshape(r.size, GAMMA_GRID.size)
     ok = np.isfinite(r) & np.all(np.isfinite(m), axis=1)
@@ -326,6 +325,7 @@ def fit_gamma(residual_m: np.ndarray, model_m: np.ndarray, confidence: float = 0
     best = int(np.argmin(cost))
     cost0 = float(np.sum(r * r))
     c1 = max(float(cost[best]), 1e-12)
-    if (cost0 - c1) / (c1 / (n - 2)) < stats.f.ppf(confidence, 1, n - 2):
+    # F(1, n - 2)'s quantile is the square of t(n - 2)'s two-sided one
+    if (cost0 - c1) / (c1 / (n - 2)) < student_t_quantile((1 + confidence) / 2, n - 2) ** 2:
         return None
     return GammaFit(float(GAMMA_GRID[best]), math.sqrt(cost0 / n), math.sqrt(c1 / n), n)

@@ -78,6 +78,54 @@ def masked_correlation_inflation(resid: np.ndarray, mask: np.ndarray, demean: bo
     return np.where(n < 3, 1.0, (1 + rho) / (1 - rho))
 
 
+def student_t_cdf(t: float, df: int) -> float:
+    """P(T <= t) of Student's t with a whole number ``df`` of degrees of freedom, from its
+    finite series in theta = atan(t / sqrt(df)) (Abramowitz & Stegun 26.7.3-4): exact, and
+    without scipy.special, whose import costs a quarter of a second a process."""
+    if df < 1 or df != int(df):
+        raise ValueError(f"degrees of freedom must be a whole number >= 1, not {df}")
+    theta = math.atan(abs(t) / math.sqrt(df))
+    s, c2 = math.sin(theta), math.cos(theta) ** 2
+    if df % 2:  # odd: (2/pi) (theta + sin cos (1 + 2/3 cos^2 + 2.4/(3.5) cos^4 + ...))
+        term, total = 1.0, 1.0 if df > 1 else 0.0
+        for k in range(1, (df - 1) // 2):
+            term *= c2 * (2 * k) / (2 * k + 1)
+            total += term
+        inside = 2.0 / math.pi * (theta + s * math.cos(theta) * total)
+    else:  # even: sin (1 + 1/2 cos^2 + 1.3/(2.4) cos^4 + ...)
+        term, total = 1.0, 1.0
+        for k in range(1, df // 2):
+            term *= c2 * (2 * k - 1) / (2 * k)
+            total += term
+        inside = s * total
+    return 0.5 + math.copysign(0.5 * inside, t)
+
+
+def student_t_quantile(p: float, df: int) -> float:
+    """The ``p`` quantile of Student's t with ``df`` (whole) degrees of freedom: `student_t_cdf`
+    inverted by Newton's method on its density, kept inside a bracket (to 1e-14)."""
+    if not 0.0 < p < 1.0:
+        raise ValueError(f"a quantile needs 0 < p < 1, not {p}")
+    if p < 0.5:
+        return -student_t_quantile(1.0 - p, df)
+    log_norm = math.lgamma((df + 1) / 2) - math.lgamma(df / 2) - 0.5 * math.log(df * math.pi)
+    lo, hi, t = 0.0, math.inf, 1.0
+    for _ in range(200):
+        f = student_t_cdf(t, df) - p
+        if f > 0:
+            hi = t
+        else:
+            lo = t
+        step = f / math.exp(log_norm - (df + 1) / 2 * math.log1p(t * t / df))
+        new = t - step
+        if not lo < new < hi:  # Newton left the bracket: bisect (or double, unbounded above)
+            new = 2 * lo + 1 if math.isinf(hi) else (lo + hi) / 2
+        if abs(new - t) <= 1e-14 * max(1.0, abs(t)):
+            return new
+        t = new
+    return t
+
+
 def excess_sd(resid, formal, sources: int) -> tuple[float, float]:
     """Error the fits cannot see, from residuals with known formal sds: the random-effects
     sd, ``sqrt(max(0, mean(r^2 - s^2)))`` (moments), and the factor that widens it for a new
@@ -86,10 +134,8 @@ def excess_sd(resid, formal, sources: int) -> tuple[float, float]:
     fewer than two sources."""
     if len(resid) == 0 or sources < 2:
         return 0.0, 1.0
-    from scipy.special import stdtrit  # imported here: scipy.special costs a third of a second to load
-
     r, f = np.asarray(resid, dtype=float), np.asarray(formal, dtype=float)
-    widen = float(stdtrit(sources - 1, 0.975)) / 1.959963984540054  # t_{k-1} over the normal quantile
+    widen = student_t_quantile(0.975, sources - 1) / 1.959963984540054  # t_{k-1} over the normal quantile
     return math.sqrt(max(0.0, float(np.mean(r * r - f * f)))), widen
 
 
@@ -126,5 +172,6 @@ def excess_sd_mode(resid: np.ndarray, formal: np.ndarray) -> float:
 
 
 __all__ = ["HUBER_K", "correlation_inflation", "excess_sd", "excess_sd_mode", "excess_sd_predictive",
+           "student_t_cdf", "student_t_quantile",
            "huber_weights", "mad_sigma", "masked_correlation_inflation", "masked_mad_sigma", "median",
            "median_rows"]

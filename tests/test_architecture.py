@@ -259,6 +259,14 @@ def test_the_engine_imports_no_viewer_at_module_level(imports):
      "with contextlib.redirect_stdout(io.StringIO()): app.cli.main(['methods'])",
      ("numpy", "pandas", "pyarrow", *HEAVY)),
     ("import app.cli\napp.cli.build_parser().format_help()", ("numpy", "pandas", "pyarrow", *HEAVY)),
+    # a capture on known planes is located without scipy (a quarter to a third of a second
+    # to load): `paper`'s steps and `multichannel`'s (its Student t is antspin.robust's own)
+    *[(f"from antspin.capture import read_capture\nfrom antspin.methods import get_method\n"
+       f"get_method({m!r}).locate(read_capture('captures/paper-2d-sample'))", ("scipy", "pandas"))
+      for m in ("paper", "multichannel")],
+    # `fused` solves with scipy.optimize, but never loads scipy.stats (another 0.3 s)
+    ("from antspin.capture import read_capture\nfrom antspin.methods import get_method\n"
+     "get_method('fused').locate(read_capture('captures/paper-3d-sample'))", ("scipy.stats", "pandas")),
 ])
 def test_light_imports(statement, heavy):
     """What ``statement`` imports, in a fresh interpreter: none of ``heavy``."""
