@@ -61,6 +61,24 @@ def rssi_loss_db(positions_m: np.ndarray, neighbours_m: np.ndarray) -> np.ndarra
     return 2.0 * np.minimum(loss, MAX_LOSS_DB)
 
 
+def loss_at_db(position_m: np.ndarray, neighbours_m: np.ndarray) -> tuple[float, np.ndarray]:
+    """`rssi_loss_db` of one candidate position to fixed neighbours (every one within
+    `REACH_M` counts: the tag itself must not be among them), and its gradient (dB/m; zero
+    where the cap holds). What a solve needs to let the loss follow the tag: a tag a first
+    pass put below the grid has no neighbours there, and so no loss to explain its weak RSSI
+    by anything but distance."""
+    q = np.asarray(neighbours_m, dtype=float).reshape(-1, 3)
+    if q.size == 0:
+        return 0.0, np.zeros(3)
+    v = np.asarray(position_m, dtype=float) - q
+    d2 = np.einsum("ij,ij->i", v, v)
+    g = np.where(d2 <= REACH_M ** 2, GAUSS_PEAK_DB * np.exp(-d2 / (2.0 * GAUSS_WIDTH_M ** 2)), 0.0)
+    total = float(g.sum())
+    if total >= MAX_LOSS_DB:
+        return 2.0 * MAX_LOSS_DB, np.zeros(3)
+    return 2.0 * total, (-2.0 / GAUSS_WIDTH_M ** 2) * (g @ v)
+
+
 def grid_pitch_m(along_m: np.ndarray, up_m: np.ndarray) -> float:
     """The pitch a of a square grid of n tags whose coordinates on their face spread so: an
     m-point row at pitch a has ``sqrt(12) sd = a sqrt(m^2 - 1)``, so with U and V those
@@ -78,4 +96,4 @@ def grid_pitch_m(along_m: np.ndarray, up_m: np.ndarray) -> float:
 
 
 __all__ = ["DENSE_PITCH_M", "GAUSS_PEAK_DB", "GAUSS_WIDTH_M", "LENGTH_M", "LOSS_AT_2CM_DB", "MAX_LOSS_DB",
-           "REACH_M", "UNCERTAINTY_FRAC", "grid_pitch_m", "rssi_loss_db"]
+           "REACH_M", "UNCERTAINTY_FRAC", "grid_pitch_m", "loss_at_db", "rssi_loss_db"]

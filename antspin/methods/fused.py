@@ -84,6 +84,12 @@ PLANE_SD_M = 1e-3
 #: RSSI lost to neighbours (dB) below which no tag is solved again: a tenth of the tags'
 #: own spread about the path-loss line.
 COUPLING_MIN_DB = 0.3
+#: How far from where the first pass put a target its neighbours are looked for (m): as far
+#: as a range error moves a tag on a face (a first pass's worst, on a dense face, is 0.5 m).
+NEIGHBOUR_SEARCH_M = 1.0
+#: ... and how far across a vertical face (m), beyond the loss's reach: a bearing's error at
+#: a few metres (the references' scatter, 1-3 degrees) moves a tag a few centimetres across.
+NEIGHBOUR_ACROSS_M = 0.1
 #: Step of the height scan that starts a solve (`FusedMethod._best_height`), and the largest
 #: |normal z| of a face counted as vertical (its height is free).
 HEIGHT_SCAN_M = 0.02
@@ -182,6 +188,9 @@ class FusedState:
     radius95_m: dict[str, float] = field(default_factory=dict)  # filled as targets are placed
     #: each target's RSSI lost to its neighbours (dB), once the first pass placed them
     coupling_db: dict[str, float] = field(default_factory=dict)
+    #: where a target's neighbours are, for the second pass to take its loss to them at
+    #: every candidate position (`antspin.coupling.loss_at_db`); targets on dense faces only
+    coupling_near: dict[str, np.ndarray] = field(default_factory=dict)
     #: what a target's solve needs to run again: its views, plane and flags before it
     solves: dict[str, tuple] = field(default_factory=dict)
     scene: Scene | None = None
@@ -688,6 +697,12 @@ class FusedMethod(Method[FusedState]):
         state: FusedState = self._state
         state.solves.setdefault(tag.epc, (views, plane, list(tag.flags), dict(tag.reasons)))
         lost = state.coupling_db.get(tag.epc, 0.0)
+        near = state.coupling_near.get(tag.epc)
+
+        def loss(p) -> tuple[float, np.ndarray | None]:
+            """The RSSI lost to the neighbours at ``p``, and its gradient (None: constant)."""
+            return (lost, None) if near is None else coupling.loss_at_db(p, near)
+
         obs = self._observations(tag, views)
         if not obs:
             return
@@ -722,7 +737,7 @@ class FusedMethod(Method[FusedState]):
                 if ranged is not None:
                     out.append((rng - ranged[0]) / (ranged[2] if wide else ranged[1]))
                 if pl is not None:
-                    pred = pl.predict_dbm(ant.id, rng, elevation_rad(ant, c, p)) - lost
+                    pred = pl.predict_dbm(ant.id, rng, elevation_rad(ant, c, p)) - loss(p)[0]
                     out.append((e.peak_rssi_dbm - pred) / rssi_sd)
             return np.array(out)
 
@@ -746,7 +761,10 @@ class FusedMethod(Method[FusedState]):
                     d_el = np.array([-v[2] * v[0] / (h * r2), -v[2] * v[1] / (h * r2), h / r2])
                     slope = float(pattern_slope_db(np.array(elevation_rad(ant, c, p)), pl.q))
                     d_pred = (-10.0 * pl.exponent / (ln10 * r2)) * v + slope * d_el
-                    rows.append(-d_pred / rssi_sd)
+                    # the loss's slope steers the solve, but is not counted as knowing the
+                    # position: it rests on a model of the neighbours, themselves placed roughly
+                    d_loss = None if wide else loss(p)[1]
+                    rows.append((-d_pred if d_loss is None else d_loss - d_pred) / rssi_sd)
             return np.array(rows)
 
         lo, hi = (np.full(3, -np.inf), np.full(3, np.inf)) if state.bounds is None else state.bounds
@@ -797,7 +815,7 @@ class FusedMethod(Method[FusedState]):
         if sol.active_mask[2] != 0 and at_branch:
             tag.flag("height_clamped", f"z held at the {self.options.branch} branch's bound, the antennas' "
                      "height: the range is too short for the bearing to reach the tag's side of it")
-        self._after_solve(tag, obs, p, cov, chi2, dof, state, lost, rssi_sd)
+        self._after_solve(tag, obs, p, cov, chi2, dof, state, loss(p)[0], rssi_sd)
 
     def _bent_bearings(self, terms: list, p: np.ndarray, state: FusedState, epc: str) -> bool:
         """How far the scene's reflectors may move each spin's lobe centre for a tag near
@@ -892,6 +910,22 @@ class FusedMethod(Method[FusedState]):
         if float(lost.max()) < COUPLING_MIN_DB:
             return
         ref_lost = {r.epc: float(x) for r, x in zip(refs, lost[len(located):], strict=True)}
+        # each target's neighbours where the first pass put them (and the references), so its
+        # loss follows it in the solve: those within reach of anywhere a range error may move
+        # it (on a vertical face, where bearings fix the tag across the face, up and down only)
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(everyone)
+        for i, t in enumerate(located):
+            if faces[i] not in dense:
+                continue
+            near = np.array([j for j in tree.query_ball_point(everyone[i], NEIGHBOUR_SEARCH_M) if j != i],
+                            dtype=int)
+            normal = scene.plane(faces[i]).normal
+            if abs(normal[2]) < VERTICAL_NORMAL_Z * np.linalg.norm(normal):
+                across = np.linalg.norm(everyone[near, :2] - everyone[i, :2], axis=1)
+                near = near[across <= coupling.REACH_M + NEIGHBOUR_ACROSS_M]
+            state.coupling_near[t.epc] = everyone[near]
         if state.pathloss is not None:
             state.pathloss = self._pathloss(state.views, state.lobes, state.calibration, scene, ref_lost)
         for t, x in zip(located, lost[:len(located)], strict=True):
@@ -902,7 +936,10 @@ class FusedMethod(Method[FusedState]):
             state.coupling_db[t.epc] = float(x)
             self._solve(t, views, plane)
             if t.spins:
-                next(iter(t.spins.values())).details["coupling_loss_db"] = float(x)
+                near = state.coupling_near.get(t.epc)
+                at = float(x) if near is None or t.position_m is None else coupling.loss_at_db(t.position_m,
+                                                                                           near)[0]
+                next(iter(t.spins.values())).details["coupling_loss_db"] = at
 
     def capture_warnings(self, state: FusedState) -> dict[str, str]:
         return dict(state.warnings)
