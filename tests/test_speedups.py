@@ -6,8 +6,9 @@ height of a scan, `FusedMethod._best_height`; its flags when the covariance took
 estimate, `antspin.robust.excess_sd_predictive`; its wang-room estimates when it took Wang §IV's
 case, `FusedMethod.locate_3d`; its paper-2d-sample estimates when its references lost the
 phase of the scene's image paths, `FusedMethod._multipath`; its wang-room flags when the walls'
-bend of a lobe entered the bearing's sd, `FusedMethod._bent_bearings`: changes of method, not
-of speed).
+bend of a lobe entered the bearing's sd, `FusedMethod._bent_bearings`; its paper-2d and
+paper-3d samples' when a tag's carrier phases lost the phase its RSSI ripple implies,
+`antspin.ripple`: changes of method, not of speed).
 Closed-form steps must agree to 1e-9; the iterative solves (scipy's least_squares stops at
 a relative tolerance of 1e-8) to 1e-6."""
 

@@ -50,7 +50,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import coupling, multipath
+from .. import coupling, multipath, ripple
 from .. import geometry as geo
 from ..capture import Capture
 from ..estimate import SpinEstimate, TagEstimate
@@ -114,7 +114,9 @@ class FusedOptions(MethodOptions):
     ``reflector_gamma``: the |Gamma| assumed of the scene's reflectors where they bend a
     tag's lobe (`antspin.multipath.lobe_bend_rms_rad`), the shift taken into the bearing's sd
     (0: not); 0.3, the middle of wood, plasterboard and concrete at UHF (ITU-R P.2040-1,
-    Table 3: relative permittivities 1.99, 2.94 and 5.31, |Gamma| 0.17-0.40 at normal incidence)."""
+    Table 3: relative permittivities 1.99, 2.94 and 5.31, |Gamma| 0.17-0.40 at normal incidence).
+    ``ripple_phase``: each tag's carrier phases lose the phase its RSSI ripple across the
+    carriers implies for a causal channel (`antspin.ripple`), before calibration and ranging."""
 
     min_carriers: int = 5
     min_carriers_uncalibrated: int = 2
@@ -126,6 +128,7 @@ class FusedOptions(MethodOptions):
     coupling: bool = True
     multipath: bool = True
     reflector_gamma: float = 0.3
+    ripple_phase: bool = True
 
 
 @dataclass
@@ -309,6 +312,9 @@ class FusedMethod(Method[FusedState]):
                              % (2 * math.pi))
             near = np.abs(az - fit.phi_rad) <= math.radians(self.options.phase_lobe_deg)
             phases = carrier_phases(reads.phase_rad[idx[near]], reads.channel_mhz[idx[near]])
+            if self.options.ripple_phase:
+                phases = self._without_ripple(phases, fit, shape.q, az[near], r[near],
+                                              reads.phase_rad[idx[near]], ch[near])
             shift, distortion = self._distortion(fit, tops[epc])
             lobes[epc] = TagLobe(fit, progress, phases, note, int(az.size), distortion, shift)
         fitted = [r for r in refs if lobes[r.epc].fit is not None]
@@ -321,6 +327,23 @@ class FusedMethod(Method[FusedState]):
         ref_sigma = float(np.median([lobes[r.epc].fit.sigma_db for r in fitted])) if fitted else math.nan
         return lobes, SpinCalibration(shape, timing, offsets, ref_sigma, [r.epc for r in fitted],
                                       mp[0] if mp is not None else None)
+
+    @staticmethod
+    def _without_ripple(phases: CarrierPhases, fit: LobeFit, q: float, az: np.ndarray, rssi_dbm: np.ndarray,
+                        phase_rad: np.ndarray, channel_mhz: np.ndarray) -> CarrierPhases:
+        """The tag's carrier phases less what its reflections add (`antspin.ripple`): from
+        the same reads, each carrier's RSSI about the fitted lobe, and that mean's error."""
+        ok = ~np.isnan(phase_rad) & ~np.isnan(channel_mhz)  # the reads `carrier_phases` used
+        carriers, code = np.unique(channel_mhz[ok], return_inverse=True)
+        if carriers.size != phases.carriers:
+            return phases
+        resid = rssi_dbm[ok] - (fit.amplitude_dbm + pattern_db(az[ok] - fit.phi_rad, q))
+        n = np.bincount(code, minlength=carriers.size)
+        mean = np.bincount(code, weights=resid, minlength=carriers.size) / np.maximum(n, 1)
+        extra = ripple.ripple_phase_rad(phases.f_hz, mean, fit.sigma_db / np.sqrt(np.maximum(n, 1)))
+        if not extra.any():
+            return phases
+        return dataclasses.replace(phases, phase_rad=np.angle(np.exp(1j * (phases.phase_rad - extra))))
 
     def _multipath(self, view: SpinView, refs: list[Tag], lobes: dict[str, TagLobe],
                    offsets: dict[str, CarrierOffsets], scene: Scene, q: float,
