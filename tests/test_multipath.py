@@ -149,13 +149,15 @@ def test_fused_corrects_the_references_for_the_courier_rooms_floor_and_ceiling()
 
 
 def test_a_clicked_tag_says_its_references_were_freed_of_image_paths():
-    """The paper-2d sample's four references fit a Gamma: the tag panel (`tag_report`, the
-    studio's and Rerun's) shows it beside the phase range."""
+    """The paper-2d sample's four references fit a Gamma when their phases keep their ripple's
+    (with it taken out, `antspin.ripple`, the image paths' share of their ranges is too small
+    for the F test): the tag panel (`tag_report`, the studio's and Rerun's) shows it beside
+    the phase range."""
     import antspin
     from app.viewer.model import tag_report
 
     sample = Path(__file__).resolve().parents[1] / "captures" / "paper-2d-sample"
-    est = antspin.locate(antspin.read_capture(sample))
+    est = antspin.locate(antspin.read_capture(sample), ripple_phase=False)
     tag = next(t for t in est.tags if t.located)
     gamma = tag.spins["A1"].details["multipath_gamma"]
     text = tag_report(tag, "fused")
