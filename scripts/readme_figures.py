@@ -263,9 +263,9 @@ def section_stress(r: Reports) -> str:
             p90 = stat(s, OURS, world, 2) / stat(s, "paper", world, 2)
             ratios.append(f"{s} {world} {mean:.2f} / {p90:.2f}")
             if mean > TARGET_MEAN[s]:
-                misses.append(f"the mean on {s} {world} ({mean:.2f}, target {TARGET_MEAN[s]:.2f})")
+                misses.append(f"the mean on {s} {world} ({mean:.3f}, target {TARGET_MEAN[s]:.2f})")
             if p90 > TARGET_P90:
-                misses.append(f"the p90 on {s} {world} ({p90:.2f}, target {TARGET_P90:.2f})")
+                misses.append(f"the p90 on {s} {world} ({p90:.3f}, target {TARGET_P90:.2f})")
     inside = {s: num(_stress_row(r, s, OURS)["inside 95 % ellipse"]) for s in scenes}
     flags = {s: _bound_row(r, s, OURS, "randomised") for s in scenes}
     nominal_flags = {s: _bound_row(r, s, OURS, "nominal") for s in scenes}
