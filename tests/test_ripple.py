@@ -95,3 +95,23 @@ def test_fused_phase_ranges_lose_most_of_the_diffuse_multipaths_error():
 
     without, with_ripple = rms_range_error_m(ripple_phase=False), rms_range_error_m()
     assert with_ripple < 0.75 * without
+
+
+def test_a_clicked_tag_says_how_far_its_ripple_moved_its_phase_range():
+    """Each ranged spin keeps how far the ripple's phase moved its range
+    (`phase_ripple_shift_m`, about the slope of what was taken out), and the tag panel says
+    it where it is a centimetre or more; with ``ripple_phase`` off there is none."""
+    from pathlib import Path
+
+    import antspin
+    from app.viewer.model import tag_report
+
+    capture = antspin.read_capture(Path(__file__).resolve().parents[1] / "captures" / "paper-2d-sample")
+    est = antspin.locate(capture)
+    shifts = {t.epc: s.details["phase_ripple_shift_m"] for t in est.tags for s in t.spins.values()
+              if "phase_ripple_shift_m" in s.details}
+    assert len(shifts) >= len(est.tags) // 2  # (a tag whose ripple is within its noise has none)
+    moved = next(t for t in est.tags if abs(shifts.get(t.epc, 0.0)) >= 0.01)
+    assert f"moved it {100 * shifts[moved.epc]:+.0f} cm" in tag_report(moved, "fused")
+    off = antspin.locate(capture, ripple_phase=False)
+    assert not any("phase_ripple_shift_m" in s.details for t in off.tags for s in t.spins.values())

@@ -58,6 +58,7 @@ from ..lobe import LobeFit, LobeShape, calibrate_shape, fit_lobes, pattern_db, p
 from ..multipath import GammaFit
 from ..pathloss import PatternPathLoss, fit_pattern_pathloss
 from ..phase_ranging import (
+    ROUND_TRIP_RAD_PER_HZ_M,
     CarrierOffsets,
     CarrierPhases,
     PhaseRange,
@@ -144,6 +145,9 @@ class TagLobe:
     #: narrower fit's own noise explains (rad): a lobe distorted by multipath
     distortion_rad: float = 0.0
     shift_rad: float = 0.0
+    #: about how far taking out the phase its RSSI ripple implies moves the lobe's phase
+    #: range (m; `antspin.ripple`), None where none was taken out
+    ripple_shift_m: float | None = None
 
     @property
     def se_rad(self) -> float:
@@ -312,11 +316,12 @@ class FusedMethod(Method[FusedState]):
                              % (2 * math.pi))
             near = np.abs(az - fit.phi_rad) <= math.radians(self.options.phase_lobe_deg)
             phases = carrier_phases(reads.phase_rad[idx[near]], reads.channel_mhz[idx[near]])
+            ripple_m = None
             if self.options.ripple_phase:
-                phases = self._without_ripple(phases, fit, shape.q, az[near], r[near],
-                                              reads.phase_rad[idx[near]], ch[near])
+                phases, ripple_m = self._without_ripple(phases, fit, shape.q, az[near], r[near],
+                                                        reads.phase_rad[idx[near]], ch[near])
             shift, distortion = self._distortion(fit, tops[epc])
-            lobes[epc] = TagLobe(fit, progress, phases, note, int(az.size), distortion, shift)
+            lobes[epc] = TagLobe(fit, progress, phases, note, int(az.size), distortion, shift, ripple_m)
         fitted = [r for r in refs if lobes[r.epc].fit is not None]
         timing = self._timing(view, fitted, lobes, exclude=None)
         offsets = self._offsets(view, fitted, lobes)
@@ -330,20 +335,24 @@ class FusedMethod(Method[FusedState]):
 
     @staticmethod
     def _without_ripple(phases: CarrierPhases, fit: LobeFit, q: float, az: np.ndarray, rssi_dbm: np.ndarray,
-                        phase_rad: np.ndarray, channel_mhz: np.ndarray) -> CarrierPhases:
+                        phase_rad: np.ndarray, channel_mhz: np.ndarray) -> tuple[CarrierPhases, float | None]:
         """The tag's carrier phases less what its reflections add (`antspin.ripple`): from
-        the same reads, each carrier's RSSI about the fitted lobe, and that mean's error."""
+        the same reads, each carrier's RSSI about the fitted lobe, and that mean's error; and
+        the range the removed phase's slope is worth (m), None where nothing was removed."""
         ok = ~np.isnan(phase_rad) & ~np.isnan(channel_mhz)  # the reads `carrier_phases` used
         carriers, code = np.unique(channel_mhz[ok], return_inverse=True)
         if carriers.size != phases.carriers:
-            return phases
+            return phases, None
         resid = rssi_dbm[ok] - (fit.amplitude_dbm + pattern_db(az[ok] - fit.phi_rad, q))
         n = np.bincount(code, minlength=carriers.size)
         mean = np.bincount(code, weights=resid, minlength=carriers.size) / np.maximum(n, 1)
         extra = ripple.ripple_phase_rad(phases.f_hz, mean, fit.sigma_db / np.sqrt(np.maximum(n, 1)))
         if not extra.any():
-            return phases
-        return dataclasses.replace(phases, phase_rad=np.angle(np.exp(1j * (phases.phase_rad - extra))))
+            return phases, None
+        f = phases.f_hz - phases.f_hz.mean()
+        shift_m = -float(f @ extra / (f @ f) / ROUND_TRIP_RAD_PER_HZ_M)  # (less phase slope, less range)
+        freed = dataclasses.replace(phases, phase_rad=np.angle(np.exp(1j * (phases.phase_rad - extra))))
+        return freed, shift_m
 
     def _multipath(self, view: SpinView, refs: list[Tag], lobes: dict[str, TagLobe],
                    offsets: dict[str, CarrierOffsets], scene: Scene, q: float,
@@ -607,6 +616,8 @@ class FusedMethod(Method[FusedState]):
                                phase_rejected_mhz=rejected, phase_jumps_undone=lobe.phases.jumps,
                                phase_spread_mhz=max(g.spread_mhz for g in ranges),
                                phase_reference_spread_m=spread)
+            if lobe.ripple_shift_m is not None:
+                est.details["phase_ripple_shift_m"] = lobe.ripple_shift_m
             mp = cal.multipath  # the references' offsets were corrected for the room's image paths
             if mp is not None:
                 est.details.update(multipath_gamma=mp.gamma,
