@@ -63,7 +63,7 @@ def rssi_loss_db(positions_m: np.ndarray, neighbours_m: np.ndarray) -> np.ndarra
 
 def loss_at_db(position_m: np.ndarray, neighbours_m: np.ndarray) -> tuple[float, np.ndarray]:
     """`rssi_loss_db` of one candidate position to fixed neighbours (every one within
-    `REACH_M` counts: the tag itself must not be among them), and its gradient (dB/m; zero
+    `REACH_M` counts, but one exactly at the position), and its gradient (dB/m; zero
     where the cap holds). What a solve needs to let the loss follow the tag: a tag a first
     pass put below the grid has no neighbours there, and so no loss to explain its weak RSSI
     by anything but distance."""
@@ -72,7 +72,9 @@ def loss_at_db(position_m: np.ndarray, neighbours_m: np.ndarray) -> tuple[float,
         return 0.0, np.zeros(3)
     v = np.asarray(position_m, dtype=float) - q
     d2 = np.einsum("ij,ij->i", v, v)
-    g = np.where(d2 <= REACH_M ** 2, GAUSS_PEAK_DB * np.exp(-d2 / (2.0 * GAUSS_WIDTH_M ** 2)), 0.0)
+    # (a neighbour where the position is, is the tag itself, as `rssi_loss_db` takes it)
+    near = (d2 <= REACH_M ** 2) & (d2 > 1e-18)
+    g = np.where(near, GAUSS_PEAK_DB * np.exp(-d2 / (2.0 * GAUSS_WIDTH_M ** 2)), 0.0)
     total = float(g.sum())
     if total >= MAX_LOSS_DB:
         return 2.0 * MAX_LOSS_DB, np.zeros(3)

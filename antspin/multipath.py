@@ -321,6 +321,8 @@ def fit_gamma(residual_m: np.ndarray, model_m: np.ndarray, confidence: float = 0
     n = r.size
     if n < 3:
         return None
+    if confidence >= 1.0:  # no F is large enough
+        return None
     cost = np.sum((r[:, None] - m) ** 2, axis=0)
     best = int(np.argmin(cost))
     cost0 = float(np.sum(r * r))

@@ -78,21 +78,29 @@ def masked_correlation_inflation(resid: np.ndarray, mask: np.ndarray, demean: bo
     return np.where(n < 3, 1.0, (1 + rho) / (1 - rho))
 
 
+def _whole_df(df) -> int:
+    """``df`` as a whole number >= 1 (3.0 will do), else ValueError."""
+    if isinstance(df, float) and df.is_integer():
+        df = int(df)
+    if not isinstance(df, int | np.integer) or isinstance(df, bool) or df < 1:
+        raise ValueError(f"degrees of freedom must be a whole number >= 1, not {df!r}")
+    return int(df)
+
+
 def student_t_cdf(t: float, df: int) -> float:
     """P(T <= t) of Student's t with a whole number ``df`` of degrees of freedom, from its
     finite series in theta = atan(t / sqrt(df)) (Abramowitz & Stegun 26.7.3-4): exact, and
     without scipy.special, whose import costs a quarter of a second a process."""
-    if df < 1 or df != int(df):
-        raise ValueError(f"degrees of freedom must be a whole number >= 1, not {df}")
+    df = _whole_df(df)
     theta = math.atan(abs(t) / math.sqrt(df))
     s, c2 = math.sin(theta), math.cos(theta) ** 2
-    if df % 2:  # odd: (2/pi) (theta + sin cos (1 + 2/3 cos^2 + 2.4/(3.5) cos^4 + ...))
+    if df % 2:  # odd: (2/pi) (theta + sin cos (1 + (2/3) cos^2 + (2 4)/(3 5) cos^4 + ...))
         term, total = 1.0, 1.0 if df > 1 else 0.0
         for k in range(1, (df - 1) // 2):
             term *= c2 * (2 * k) / (2 * k + 1)
             total += term
         inside = 2.0 / math.pi * (theta + s * math.cos(theta) * total)
-    else:  # even: sin (1 + 1/2 cos^2 + 1.3/(2.4) cos^4 + ...)
+    else:  # even: sin (1 + (1/2) cos^2 + (1 3)/(2 4) cos^4 + ...)
         term, total = 1.0, 1.0
         for k in range(1, df // 2):
             term *= c2 * (2 * k - 1) / (2 * k)
@@ -104,9 +112,10 @@ def student_t_cdf(t: float, df: int) -> float:
 def student_t_quantile(p: float, df: int) -> float:
     """The ``p`` quantile of Student's t with ``df`` (whole) degrees of freedom: `student_t_cdf`
     inverted by Newton's method on its density, kept inside a bracket (to 1e-14)."""
+    df = _whole_df(df)
     if not 0.0 < p < 1.0:
         raise ValueError(f"a quantile needs 0 < p < 1, not {p}")
-    if p < 0.5:
+    if p < 0.5:  # (accurate to about 1e-16 / p relative: the tails of 0.975-like levels are exact)
         return -student_t_quantile(1.0 - p, df)
     log_norm = math.lgamma((df + 1) / 2) - math.lgamma(df / 2) - 0.5 * math.log(df * math.pi)
     lo, hi, t = 0.0, math.inf, 1.0

@@ -484,3 +484,6 @@ def test_students_t_of_whole_degrees_of_freedom_is_scipys(df):
         student_t_quantile(1.0, df)
     with pytest.raises(ValueError):
         student_t_cdf(0.5, 2.5)
+    with pytest.raises(ValueError):
+        student_t_quantile(0.975, 0)
+    assert student_t_quantile(0.975, float(df)) == student_t_quantile(0.975, df)

@@ -24,21 +24,39 @@ def _range_error_m(phase_rad: np.ndarray) -> float:
     return float(np.polyfit(F_HZ, np.unwrap(phase_rad), 1)[0] / ROUND_TRIP_RAD_PER_HZ_M)
 
 
-@pytest.mark.parametrize("tau_s, phi, left", [(20e-9, 2.0, 0.35), (30e-9, -1.2, 0.35), (15e-9, 3.0, 0.35),
-                                              (10e-9, 0.3, 0.7)])
-def test_one_echo_leaves_a_fraction_of_its_range_error(tau_s, phi, left):
-    """An echo 14 dB down (|rho| 0.2): its ripple predicts the phase it adds, and most of the
-    range error it gives the phase slope goes (``left`` of it at most; a 10 ns echo turns its
-    ripple through a quarter period over the band, which the level's constant half takes);
-    the tag's gain (a constant) changes nothing."""
-    rssi, phase = _channel([(0.2, tau_s, phi)])
+@pytest.mark.parametrize("tau_s, left", [(10e-9, 0.75), (20e-9, 0.45), (30e-9, 0.15)])
+def test_one_echo_leaves_a_fraction_of_its_range_error(tau_s, left):
+    """An echo 14 dB down (|rho| 0.2), over every phase it may arrive with: its ripple
+    predicts the phase it adds, and most of the range error it gives the phase slope goes
+    (RMS over the phases, ``left`` of it at most: a 10 ns echo turns its ripple through a
+    quarter period over the band, which the level takes half of); the tag's gain (a
+    constant) changes nothing."""
     noise = np.full(F_HZ.size, 0.05)
-    before = _range_error_m(phase)
-    extra = ripple_phase_rad(F_HZ, rssi - 45.0, noise)
-    after = _range_error_m(phase - extra)
-    assert abs(before) > 0.1
-    assert abs(after) < left * abs(before)
-    assert np.allclose(extra, ripple_phase_rad(F_HZ, rssi + 3.0, noise))
+    before, after = [], []
+    for phi in np.linspace(0, 2 * np.pi, 24, endpoint=False):
+        rssi, phase = _channel([(0.2, tau_s, phi)])
+        extra = ripple_phase_rad(F_HZ, rssi - 45.0, noise)
+        assert np.allclose(extra, ripple_phase_rad(F_HZ, rssi + 3.0, noise))
+        before.append(_range_error_m(phase))
+        after.append(_range_error_m(phase - extra))
+    rms_before, rms_after = np.sqrt(np.mean(np.square(before))), np.sqrt(np.mean(np.square(after)))
+    assert rms_before > 0.2
+    assert rms_after < left * rms_before
+
+
+@pytest.mark.parametrize("tau_s", [60e-9, 100e-9, 150e-9])
+def test_a_late_echo_is_not_taken_for_early_ones(tau_s):
+    """An echo delayed past the band's resolution ripples the RSSI fast and tilts the phase
+    little: over every phase of it (14 dB down), taking its ripple's phase out moves the
+    range by a few centimetres at most (a grid that stopped at 40 ns took a 60 ns echo for
+    shorter ones and moved the range by up to 1.4 m)."""
+    before, after = [], []
+    for phi in np.linspace(0, 2 * np.pi, 24, endpoint=False):
+        rssi, phase = _channel([(0.2, tau_s, phi)])
+        before.append(_range_error_m(phase))
+        after.append(_range_error_m(phase - ripple_phase_rad(F_HZ, rssi, np.full(F_HZ.size, 0.05))))
+    rms_before, rms_after = np.sqrt(np.mean(np.square(before))), np.sqrt(np.mean(np.square(after)))
+    assert rms_after < rms_before + 0.05
 
 
 def test_several_echoes_in_noise_leave_less_range_error_on_average():

@@ -347,7 +347,7 @@ class FusedMethod(Method[FusedState]):
         n = np.bincount(code, minlength=carriers.size)
         mean = np.bincount(code, weights=resid, minlength=carriers.size) / np.maximum(n, 1)
         extra = ripple.ripple_phase_rad(phases.f_hz, mean, fit.sigma_db / np.sqrt(np.maximum(n, 1)))
-        if not extra.any():
+        if not extra.any() or not np.all(np.isfinite(extra)):
             return phases, None
         f = phases.f_hz - phases.f_hz.mean()
         shift_m = -float(f @ extra / (f @ f) / ROUND_TRIP_RAD_PER_HZ_M)  # (less phase slope, less range)
@@ -763,6 +763,7 @@ class FusedMethod(Method[FusedState]):
 
         def residuals(p, wide=False):
             out = [] if normal is None else [float(normal @ (p - plane.point_m)) / PLANE_SD_M]
+            lost_here = loss(p)[0]
             for ant, e, pl, c, sd_b, sd_b_wide, ranged in terms:
                 v = p - c
                 rng = math.sqrt(float(v.dot(v)))  # (np.linalg.norm's own sum, without its checks)
@@ -771,7 +772,7 @@ class FusedMethod(Method[FusedState]):
                 if ranged is not None:
                     out.append((rng - ranged[0]) / (ranged[2] if wide else ranged[1]))
                 if pl is not None:
-                    pred = pl.predict_dbm(ant.id, rng, elevation_rad(ant, c, p)) - loss(p)[0]
+                    pred = pl.predict_dbm(ant.id, rng, elevation_rad(ant, c, p)) - lost_here
                     out.append((e.peak_rssi_dbm - pred) / rssi_sd)
             return np.array(out)
 
@@ -782,6 +783,9 @@ class FusedMethod(Method[FusedState]):
             same solution as finite differences (to 1e-8 m on the sample captures), in fewer
             calls of the residuals."""
             rows = [] if normal is None else [normal / PLANE_SD_M]
+            # the loss's slope steers the solve, but is not counted as knowing the position
+            # (``wide``): it rests on a model of the neighbours, themselves placed roughly
+            d_loss = None if wide else loss(p)[1]
             for ant, _e, pl, c, sd_b, sd_b_wide, ranged in terms:
                 v = p - c
                 h2 = float(v[0] * v[0] + v[1] * v[1])
@@ -795,9 +799,6 @@ class FusedMethod(Method[FusedState]):
                     d_el = np.array([-v[2] * v[0] / (h * r2), -v[2] * v[1] / (h * r2), h / r2])
                     slope = float(pattern_slope_db(np.array(elevation_rad(ant, c, p)), pl.q))
                     d_pred = (-10.0 * pl.exponent / (ln10 * r2)) * v + slope * d_el
-                    # the loss's slope steers the solve, but is not counted as knowing the
-                    # position: it rests on a model of the neighbours, themselves placed roughly
-                    d_loss = None if wide else loss(p)[1]
                     rows.append((-d_pred if d_loss is None else d_loss - d_pred) / rssi_sd)
             return np.array(rows)
 
@@ -955,9 +956,9 @@ class FusedMethod(Method[FusedState]):
                 continue
             near = np.array([j for j in tree.query_ball_point(everyone[i], NEIGHBOUR_SEARCH_M) if j != i],
                             dtype=int)
-            normal = scene.plane(faces[i]).normal
-            if abs(normal[2]) < VERTICAL_NORMAL_Z * np.linalg.norm(normal):
-                across = np.linalg.norm(everyone[near, :2] - everyone[i, :2], axis=1)
+            plane = scene.plane(faces[i])
+            if abs(plane.normal[2]) < VERTICAL_NORMAL_Z * np.linalg.norm(plane.normal):
+                across = np.abs((everyone[near] - everyone[i]) @ plane.frame()[0])  # along the face, level
                 near = near[across <= coupling.REACH_M + NEIGHBOUR_ACROSS_M]
             state.coupling_near[t.epc] = everyone[near]
         if state.pathloss is not None:

@@ -343,7 +343,7 @@ def tag_report(tag: TagEstimate, method: str = "", pending: bool = False) -> str
                          + (f" ({rejected} off the line)" if rejected else ""))
             ripple_m = d.get("phase_ripple_shift_m", 0.0)
             if abs(ripple_m) >= 0.01:
-                parts.append(f"multipath in the RSSI ripple moved it {100 * ripple_m:+.0f} cm")
+                parts.append(f"taking out the RSSI ripple's multipath moved it {100 * ripple_m:+.0f} cm")
         if d.get("lobe_bend_deg", 0.0) >= 0.5:  # fused: the scene's reflectors may bend the lobe
             parts.append(f"reflectors may bend the lobe {d['lobe_bend_deg']:.1f}° (in the bearing's ±)")
         if "multipath_gamma" in d:
