@@ -466,4 +466,3 @@ def test_one_reference_a_spin_measures_no_systematic_error():
     assert "errors_unmeasured" in est.warnings
     located = [t for t in est.tags if t.located]
     assert located and all(t.covariance_m2 is None and t.quality is None for t in located)
-
