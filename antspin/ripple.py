@@ -35,7 +35,7 @@ import numpy as np
 #: The delays of the paths the ripple is fitted with (s): 5 ns steps up to 120 ns, four times
 #: `PROFILE_DECAY_S` (98 % of an exponential profile's power). A path delayed beyond the
 #: grid would be taken for shorter ones, whose phase slopes are steeper: a 60 ns echo fitted
-#: on a 5-40 ns grid moved a synthetic range by a metre (`tests/test_ripple.py`).
+#: on a 5-40 ns grid moved a synthetic range by up to 1.4 m (`tests/test_ripple.py`).
 DELAYS_S = np.arange(5e-9, 120e-9 + 1e-12, 5e-9)
 #: The decay of the power-delay profile the coefficients' prior follows (s): indoor profiles
 #: fall exponentially with delay (Saleh & Valenzuela, IEEE JSAC 5(2), 1987), with RMS spreads
