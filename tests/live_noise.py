@@ -9,6 +9,7 @@ import functools
 import numpy as np
 
 from antspin.methods import get_method
+from antspin.robust import student_t_quantile
 from antspin.sim import load_scene, simulate
 from app.bench import SCENES
 
@@ -36,9 +37,7 @@ def within_noise_m(errors: np.ndarray, false_alarm: float = 1e-3) -> float:
     scene), Student's t on n - 1 degrees of freedom times the log's sd widened by sqrt(1 +
     1/n) (the mean and the sd both estimated from the n draws). (The mean error under mean +
     2 sd of six seeds, as this test first had it, failed 3 of those 24 offline spins.)"""
-    from scipy import stats
-
     logs = np.log(np.asarray(errors, dtype=float))
     assert np.all(np.isfinite(logs)), errors
-    t = float(stats.t.isf(false_alarm, logs.size - 1))
+    t = student_t_quantile(1.0 - false_alarm, logs.size - 1)
     return float(np.exp(logs.mean() + t * logs.std(ddof=1) * np.sqrt(1 + 1 / logs.size)))
