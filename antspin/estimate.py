@@ -66,6 +66,8 @@ FLAGS = {
     "below_floor": "the position is below the floor, where no tag can be",
     "outside_volume": "the position is outside the room, or far outside the shelves, references "
                       "and antennas the capture describes",
+    "height_ambiguous": "with the tag's own image paths taken out, its ranges fit another height about "
+                        "as well",
     "height_clamped": "the height was forced, not measured: a too-short distance left the tag at "
                       "the antenna's height or the nearest point, or a fit stopped at its height bound",
 }

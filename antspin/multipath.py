@@ -32,6 +32,12 @@ from .scene import Antenna, Scene
 
 #: Largest |Gamma| fitted: concrete and plaster reflect 0.3-0.6 at UHF (ITU-R P.2040).
 GAMMA_MAX = 0.9
+#: The floor's Gamma where the references cannot measure it: concrete at normal incidence,
+#: ITU-R P.2040-1 Table 3 (relative permittivity 5.31 at 1 GHz), (1 - sqrt 5.31) / (1 + sqrt 5.31),
+#: real and negative (a denser medium turns the wave by pi); sd 0.15 spans wood floors to wet
+#: concrete (0.2-0.6 there).
+FLOOR_GAMMA_PRIOR = -0.39
+FLOOR_GAMMA_PRIOR_SD = 0.15
 
 
 @dataclass(frozen=True)
@@ -286,6 +292,26 @@ def apparent_shift_m(excess_m: np.ndarray, rel: np.ndarray, gamma: float | np.nd
     x = f - f.mean()
     slope = (extra - extra.mean(axis=1, keepdims=True)) @ x / max(float(x @ x), 1e-30)
     return slope / ROUND_TRIP_RAD_PER_HZ_M
+
+
+def prior_gamma(reflectors: list[SceneReflector]) -> np.ndarray:
+    """Each reflector's Gamma with nothing measured: `FLOOR_GAMMA_PRIOR` for the floor, 0 for
+    the rest (walls, ceilings and shelf faces differ too much to assume one)."""
+    return np.array([FLOOR_GAMMA_PRIOR if r.id == "floor" else 0.0 for r in reflectors])
+
+
+def shift_at_m(antenna: Antenna, centre_m: np.ndarray, tag_m: np.ndarray, q: float,
+               reflectors: list[SceneReflector], scene: Scene | None, gamma: np.ndarray,
+               f_hz: np.ndarray) -> float:
+    """The range a tag at ``tag_m`` reads too long (m) from the image paths (`image_paths`,
+    `apparent_shift_m`), each reflector at its ``gamma``: what a solve subtracts from its
+    phase range at each position it tries. The shift turns with the image path's phase,
+    a wavelength of excess path, so it is only worth taking out where the position is
+    known to a few centimetres: inside the solve, not at a first guess."""
+    excess, rel = image_paths(antenna, centre_m, tag_m, q, reflectors, scene)
+    if not np.any(rel):
+        return 0.0
+    return float(apparent_shift_m(excess, rel, gamma, f_hz)[0])
 
 
 @dataclass(frozen=True)

@@ -366,8 +366,10 @@ def test_the_solve_starts_in_the_deepest_height_valley_not_the_nearest():
     x0 = np.array([0.1, 0.75, 1.0])
     local = least_squares(residuals, x0, bounds=([-1, -1, 0.0], [1, 1, 1.8]), loss="soft_l1", f_scale=2.0)
     assert local.x[2] > 0.9  # the trap is real
-    z = FusedMethod._best_height(residuals, x0, 0.0, 1.8)
-    assert abs(z - 0.30) <= 0.02
+    valleys = FusedMethod._height_valleys(residuals, x0, 0.0, 1.8)
+    assert abs(valleys[0] - 0.30) <= 0.02
+    # every valley, least cost first: the next is where a second solve starts (`height_ambiguous`)
+    assert np.allclose(valleys, [0.30, 0.70, 1.10], atol=0.02)
 
 
 def test_what_holds_for_every_tag_is_a_capture_warning_not_a_flag_on_each(nominal):

@@ -245,3 +245,69 @@ def test_fused_counts_the_side_shelves_bend_in_the_bearings_sd():
     assert "lobes_reflected" in est.warnings and not any("lobe_reflected" in t.flags for t in est.tags)
     z0, bends0, _ = bent_z(0.0)
     assert np.all(bends0 == 0.0) and np.mean(z0[bent] < 2.0) < 0.5
+
+
+def test_shift_at_a_position_is_the_image_paths_slope_and_the_prior_is_the_floors():
+    """`shift_at_m` is `apparent_shift_m` of `image_paths` at one position; with nothing
+    measured only the floor gets a Gamma (concrete's, ITU-R P.2040), the walls none."""
+    scene, _ = load_scene(SCENES / "courier-room.json")
+    refl = mp.scene_reflectors(scene)
+    gamma = mp.prior_gamma(refl)
+    assert [g for r, g in zip(refl, gamma, strict=True) if r.id == "floor"] == [mp.FLOOR_GAMMA_PRIOR]
+    assert np.count_nonzero(gamma) == 1
+    ant = scene.antennas[0]
+    tag = np.array([1.2, 0.4, 0.5])
+    c = ant.phase_centre_m(math.atan2(tag[1], tag[0]))
+    excess, rel = mp.image_paths(ant, c, tag, 6.7, refl, scene)
+    want = mp.apparent_shift_m(excess, rel, gamma, F_HZ)[0]
+    assert mp.shift_at_m(ant, c, tag, 6.7, refl, scene, gamma, F_HZ) == pytest.approx(want, abs=1e-12)
+    assert abs(want) > 1e-3  # the floor reaches this tag
+    assert mp.shift_at_m(ant, c, tag, 6.7, refl, scene, 0 * gamma, F_HZ) == 0.0
+
+
+def test_fused_takes_a_targets_own_floor_path_out_where_two_antennas_range_it():
+    """Paper-3d's block sits 0.4-1.1 m below two antennas, over a floor reflecting 0.4 (the
+    nominal world) and no phase noise: a target's own floor path had read its ranges up to
+    15 cm short and lifted it (the four references cannot fit Gamma, so the floor's prior
+    is used). Taken out at every position the solve tries, both antennas' ranges agree again."""
+    import dataclasses
+
+    scene, params = load_scene(SCENES / "paper-3d.json")
+    cap = simulate(scene, dataclasses.replace(params, phase_read_sigma_rad=0.0), seed=5)
+    truth = {t.epc: t.position_m for t in scene.targets}
+    err = {}
+    for on in (False, True):
+        m = get_method("fused", target_images=on)
+        est = m.locate(cap)
+        err[on] = np.array([np.linalg.norm(t.position_m - truth[t.epc]) for t in est.tags if t.located])
+        cal = m._state.calibration["A1"]
+        assert cal.multipath is None  # not significant on four references
+        assert (cal.image_gamma is not None) == on
+    assert err[False].size == err[True].size == 20
+    assert err[False].max() > 0.1
+    assert err[True].mean() < 0.6 * err[False].mean()
+    assert np.median(err[True]) < 0.6 * np.median(err[False])
+    # (not every tag: one on the antennas' baseline, where the bearings give nothing across,
+    # has two ranges for two unknowns, and a shift that turns with both can settle wrong)
+
+
+def test_one_range_is_not_corrected_for_the_targets_own_image_paths():
+    """With one antenna a corrected range fits several heights (the shift turns every few
+    centimetres), so the paper-2d sample's targets keep their own image paths (counted in
+    the systematic error); with two, the tag panel says how far they read each range."""
+    import dataclasses
+
+    import antspin
+    from app.viewer.model import tag_report
+
+    sample = Path(__file__).resolve().parents[1] / "captures" / "paper-2d-sample"
+    est = antspin.locate(antspin.read_capture(sample))
+    assert not any("phase_image_shift_m" in s.details for t in est.tags for s in t.spins.values())
+    scene, params = load_scene(SCENES / "paper-3d.json")
+    est = antspin.locate(simulate(scene, dataclasses.replace(params, phase_read_sigma_rad=0.0), seed=5))
+    shifts = [(t, s.details["phase_image_shift_m"]) for t in est.tags if t.role == "target"
+              for s in t.spins.values() if "phase_image_shift_m" in s.details]
+    assert len(shifts) == 40
+    tag, shift = max(shifts, key=lambda x: abs(x[1]))
+    assert abs(shift) > 0.05
+    assert f"its own image paths read it {100 * shift:+.0f} cm, taken out" in tag_report(tag, "fused")

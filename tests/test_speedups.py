@@ -2,13 +2,15 @@
 recorded before them (tests/data/estimates-before-speedups.json, written by the code of
 8b3ac0c with full-precision floats; `fused`'s re-recorded when its systematic error took
 Chung et al.'s prior, `antspin.robust.excess_sd_mode`, and when its solve began at the best
-height of a scan, `FusedMethod._best_height`; its flags when the covariance took the moment
+height of a scan, `FusedMethod._height_valleys`; its flags when the covariance took the moment
 estimate, `antspin.robust.excess_sd_predictive`; its wang-room estimates when it took Wang §IV's
 case, `FusedMethod.locate_3d`; its paper-2d-sample estimates when its references lost the
 phase of the scene's image paths, `FusedMethod._multipath`; its wang-room flags when the walls'
 bend of a lobe entered the bearing's sd, `FusedMethod._bent_bearings`; its paper-2d and
 paper-3d samples' when a tag's carrier phases lost the phase its RSSI ripple implies,
-`antspin.ripple`: changes of method, not of speed).
+`antspin.ripple`; its paper-3d and paper-2d-world samples' when a target's own image paths
+left its ranges and the floor's prior Gamma its references', `antspin.multipath.shift_at_m`:
+changes of method, not of speed).
 Closed-form steps must agree to 1e-9; the iterative solves (scipy's least_squares stops at
 a relative tolerance of 1e-8) to 1e-6."""
 

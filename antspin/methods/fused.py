@@ -91,10 +91,19 @@ NEIGHBOUR_SEARCH_M = 1.0
 #: ... and how far across a vertical face (m), beyond the loss's reach: a bearing's error at
 #: a few metres (the references' scatter, 1-3 degrees) moves a tag a few centimetres across.
 NEIGHBOUR_ACROSS_M = 0.1
-#: Step of the height scan that starts a solve (`FusedMethod._best_height`), and the largest
+#: Step of the height scan that starts a solve (`FusedMethod._height_valleys`), and the largest
 #: |normal z| of a face counted as vertical (its height is free).
 HEIGHT_SCAN_M = 0.02
 VERTICAL_NORMAL_Z = 0.3
+#: the step of the finite differences of a target's image-path shift (m): a wavelength of
+#: excess path turns it, so the step is far below that, and far above float rounding
+IMAGE_STEP_M = 1e-5
+#: the robust cost (half a chi-square) by which another valley's solution must lose to the
+#: best for the height to count as measured: chi-square 3.84, the 95 % likelihood-ratio
+#: test of one parameter (Wilks), halved
+AMBIGUOUS_COST = 3.84 / 2
+#: chi-square's 95 % point on three degrees of freedom
+CHI2_95_3D = 7.81
 
 
 @dataclass(frozen=True)
@@ -117,7 +126,11 @@ class FusedOptions(MethodOptions):
     (0: not); 0.3, the middle of wood, plasterboard and concrete at UHF (ITU-R P.2040-1,
     Table 3: relative permittivities 1.99, 2.94 and 5.31, |Gamma| 0.17-0.40 at normal incidence).
     ``ripple_phase``: each tag's carrier phases lose the phase its RSSI ripple across the
-    carriers implies for a causal channel (`antspin.ripple`), before calibration and ranging."""
+    carriers implies for a causal channel (`antspin.ripple`), before calibration and ranging.
+    ``target_images``: a target's phase range loses, at every position the solve tries, the
+    shift its own image paths add (`antspin.multipath.shift_at_m`), at the Gamma fitted on the
+    references, else the floor's prior (`antspin.multipath.FLOOR_GAMMA_PRIOR`), which then
+    corrects the references' carrier offsets as well."""
 
     min_carriers: int = 5
     min_carriers_uncalibrated: int = 2
@@ -130,6 +143,7 @@ class FusedOptions(MethodOptions):
     multipath: bool = True
     reflector_gamma: float = 0.3
     ripple_phase: bool = True
+    target_images: bool = True
 
 
 @dataclass
@@ -166,6 +180,10 @@ class SpinCalibration:
     references: list[str] = field(default_factory=list)
     #: the shared reflection coefficient its references' carrier offsets were corrected for
     multipath: GammaFit | None = None
+    #: each scene reflector's Gamma the references' offsets were corrected for, and the
+    #: targets' ranges are (None: neither), and its sd where it is the prior, not a fit
+    image_gamma: np.ndarray | None = None
+    image_gamma_sd: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -325,13 +343,24 @@ class FusedMethod(Method[FusedState]):
         fitted = [r for r in refs if lobes[r.epc].fit is not None]
         timing = self._timing(view, fitted, lobes, exclude=None)
         offsets = self._offsets(view, fitted, lobes)
-        mp = self._multipath(view, fitted, lobes, offsets, scene, shape.q, reflectors) \
-            if self.options.multipath else None
-        if mp is not None:
-            offsets = mp[1]
+        fit, gamma, gamma_sd = None, None, 0.0
+        if self.options.multipath:
+            mp = self._multipath(view, fitted, lobes, offsets, scene, shape.q, reflectors)
+            if mp is not None:
+                fit, gamma = mp[0], np.full(len(reflectors), mp[0].gamma)
+            elif self.options.target_images and fitted and reflectors:
+                # nothing measured Gamma: the floor's prior, for the references as for the targets
+                gamma, gamma_sd = multipath.prior_gamma(reflectors), multipath.FLOOR_GAMMA_PRIOR_SD
+            if gamma is not None and (fit is None) and np.any(gamma):
+                offsets = self._without_images(view, fitted, lobes, offsets, scene, shape.q, reflectors,
+                                               gamma)
+            elif mp is not None:
+                offsets = mp[1]
+        if not self.options.target_images:
+            gamma = None
         ref_sigma = float(np.median([lobes[r.epc].fit.sigma_db for r in fitted])) if fitted else math.nan
         return lobes, SpinCalibration(shape, timing, offsets, ref_sigma, [r.epc for r in fitted],
-                                      mp[0] if mp is not None else None)
+                                      fit, gamma, gamma_sd)
 
     @staticmethod
     def _without_ripple(phases: CarrierPhases, fit: LobeFit, q: float, az: np.ndarray, rssi_dbm: np.ndarray,
@@ -387,13 +416,27 @@ class FusedMethod(Method[FusedState]):
         fit = multipath.fit_gamma(np.array(res), np.array(model)) if len(res) >= 3 else None
         if fit is None:
             return None
+        return fit, self._without_images(view, used, lobes, offsets, scene, q, reflectors, fit.gamma, paths)
+
+    def _without_images(self, view: SpinView, refs: list[Tag], lobes: dict[str, TagLobe],
+                        offsets: dict[str, CarrierOffsets], scene: Scene, q: float,
+                        reflectors: list[multipath.SceneReflector], gamma, paths: dict | None = None
+                        ) -> dict[str, CarrierOffsets]:
+        """The references' carrier offsets less the phase their image paths add at ``gamma``
+        (one for all reflectors, or one each): their positions are known, so are their paths."""
         out = dict(offsets)
-        for r in used:
+        for r in refs:
+            if r.epc not in offsets:
+                continue
             off = offsets[r.epc]
-            excess, rel = paths[r.epc]
-            extra = multipath.extra_phase_rad(excess, rel, fit.gamma, off.f_hz)[0]
+            if paths is not None and r.epc in paths:
+                excess, rel = paths[r.epc]
+            else:
+                centre = view.antenna.phase_centre_m(self._true_bearing(view.antenna, r))
+                excess, rel = multipath.image_paths(view.antenna, centre, r.position_m, q, reflectors, scene)
+            extra = multipath.extra_phase_rad(excess, rel, gamma, off.f_hz)[0]
             out[r.epc] = dataclasses.replace(off, offset_rad=off.offset_rad - extra)
-        return fit, out
+        return out
 
     def _target_ranges(self, lobes: dict[str, TagLobe], cal: SpinCalibration, scene: Scene) -> dict:
         """Every target's phase range in one spin (`_ranges`), by EPC: against each reference's
@@ -689,6 +732,19 @@ class FusedMethod(Method[FusedState]):
             obs.append((ant, e, pl))
         return obs
 
+    def _images_of(self, epc: str, ant: Antenna, e: SpinEstimate, centre_m: np.ndarray):
+        """The shift (m) a target's own image paths add to its phase range in spin ``e``, as a
+        function of its position, at the Gamma its spin's references were corrected for
+        (`SpinCalibration.image_gamma`); None where there is none, or no phases."""
+        state: FusedState = self._state
+        cal = state.calibration.get(e.spin)
+        lobe = state.lobes.get(e.spin, {}).get(epc)
+        if cal is None or cal.image_gamma is None or not np.any(cal.image_gamma) or lobe is None \
+                or lobe.phases is None:
+            return None
+        f_hz, q, gamma = lobe.phases.f_hz, cal.shape.q, cal.image_gamma
+        return lambda p: multipath.shift_at_m(ant, centre_m, p, q, state.reflectors, state.scene, gamma, f_hz)
+
     def _start(self, obs, plane: Plane | None) -> np.ndarray | None:
         """Where the solve starts: Eq. 15 (generalised) from the spin with a phase range (else
         the RSSI distance at boresight) on the plane; in 3-D the bearings' crossing at the
@@ -760,17 +816,24 @@ class FusedMethod(Method[FusedState]):
                                                (d["bearing_sd_deg"], d["bearing_sd_wide_deg"]))
             terms.append((ant, e, pl, ant.phase_centre_m(e.bearing_rad), math.radians(sd_b),
                           math.radians(sd_b_wide), ranged))
+        # a target's own image paths are taken out only where phase ranges from two antenna
+        # positions or more fix it: the shift turns with the position, so one range corrected
+        # for it fits several heights as well as the true one
+        positions = {tuple(np.round(a.position_m, 3)) for a, _e, _p, _c, _b, _w, r in terms if r is not None}
+        images = [self._images_of(tag.epc, ant, e, c) if ranged is not None and len(positions) > 1 else None
+                  for ant, e, _pl, c, _b, _bw, ranged in terms]
 
         def residuals(p, wide=False):
             out = [] if normal is None else [float(normal @ (p - plane.point_m)) / PLANE_SD_M]
             lost_here = loss(p)[0]
-            for ant, e, pl, c, sd_b, sd_b_wide, ranged in terms:
+            for (ant, e, pl, c, sd_b, sd_b_wide, ranged), image in zip(terms, images, strict=True):
                 v = p - c
                 rng = math.sqrt(float(v.dot(v)))  # (np.linalg.norm's own sum, without its checks)
                 off = float(wrap_pi(math.atan2(v[1], v[0]) - e.bearing_rad))
                 out.append(off / (sd_b_wide if wide else sd_b))
                 if ranged is not None:
-                    out.append((rng - ranged[0]) / (ranged[2] if wide else ranged[1]))
+                    seen = rng if image is None else rng + image(p)  # the range the phase reads at p
+                    out.append((seen - ranged[0]) / (ranged[2] if wide else ranged[1]))
                 if pl is not None:
                     pred = pl.predict_dbm(ant.id, rng, elevation_rad(ant, c, p)) - lost_here
                     out.append((e.peak_rssi_dbm - pred) / rssi_sd)
@@ -786,14 +849,20 @@ class FusedMethod(Method[FusedState]):
             # the loss's slope steers the solve, but is not counted as knowing the position
             # (``wide``): it rests on a model of the neighbours, themselves placed roughly
             d_loss = None if wide else loss(p)[1]
-            for ant, _e, pl, c, sd_b, sd_b_wide, ranged in terms:
+            for (ant, _e, pl, c, sd_b, sd_b_wide, ranged), image in zip(terms, images, strict=True):
                 v = p - c
                 h2 = float(v[0] * v[0] + v[1] * v[1])
                 r2 = h2 + float(v[2] * v[2])
                 rng = math.sqrt(r2)
                 rows.append(np.array([-v[1], v[0], 0.0]) / (h2 * (sd_b_wide if wide else sd_b)))
                 if ranged is not None:
-                    rows.append(v / (rng * (ranged[2] if wide else ranged[1])))
+                    d_rng = v / rng
+                    if image is not None and not wide:
+                        # the image paths' shift steers the solve; like the loss, it is not counted
+                        # as knowing the position: its phase rests on a Gamma and a floor plan
+                        d_rng = d_rng + np.array([(image(p + h) - image(p - h)) / (2 * IMAGE_STEP_M)
+                                                  for h in np.eye(3) * IMAGE_STEP_M])
+                    rows.append(d_rng / (ranged[2] if wide else ranged[1]))
                 if pl is not None:
                     h = math.sqrt(h2)
                     d_el = np.array([-v[2] * v[0] / (h * r2), -v[2] * v[1] / (h * r2), h / r2])
@@ -818,17 +887,33 @@ class FusedMethod(Method[FusedState]):
             lo, hi = np.full(3, -np.inf), np.full(3, np.inf)
         x0 = np.clip(start, lo + 1e-6, hi - 1e-6)
         free_height = normal is None or abs(normal[2]) < VERTICAL_NORMAL_Z
+        valleys, rival = [], None
         if free_height and np.isfinite(lo[2]) and np.isfinite(hi[2]):
-            x0[2] = self._best_height(residuals, x0, lo[2], hi[2])
+            valleys = self._height_valleys(residuals, x0, lo[2], hi[2])
+            x0[2] = valleys[0] if valleys else x0[2]
         from scipy.optimize import least_squares  # imported here: it costs half a second to load
 
         sol = least_squares(residuals, x0, jac=jacobian, bounds=(lo, hi), loss="soft_l1", f_scale=2.0,
                             method="trf")
+        if any(image is not None for image in images) and len(valleys) > 1:
+            # the image paths' shift turns with the height, so the ranges may fit another one
+            # as well: solved from the next valley too, the better kept, and a near tie said
+            x1 = x0.copy()
+            x1[2] = valleys[1]
+            other = least_squares(residuals, x1, jac=jacobian, bounds=(lo, hi), loss="soft_l1", f_scale=2.0,
+                                  method="trf")
+            if other.cost < sol.cost:
+                sol, other = other, sol
+            if float(np.linalg.norm(other.x - sol.x)) > self.options.tolerance_m / 3:
+                rival = (other.x, float(other.cost - sol.cost))
         if self._bent_bearings(terms, sol.x, state, tag.epc):  # solved again with the bearings' new weights
             sol = least_squares(residuals, sol.x, jac=jacobian, bounds=(lo, hi), loss="soft_l1", f_scale=2.0,
                                 method="trf")
         p = sol.x
         tag.position_m = p
+        for (_a, e, *_rest), image in zip(terms, images, strict=True):
+            if image is not None:
+                e.details["phase_image_shift_m"] = image(p)
         dof = sol.fun.size - 3
         raw = sol.fun  # the residuals at the solution, before the loss
         chi2 = float(np.sum(raw ** 2))
@@ -842,6 +927,8 @@ class FusedMethod(Method[FusedState]):
                 cov = np.linalg.inv(jac.T @ jac) * birge
             except np.linalg.LinAlgError:
                 cov = None
+        if rival is not None:
+            cov = self._with_rival(tag, p, cov, *rival)
         if cov is not None and normal is not None:
             proj = np.eye(3) - np.outer(normal, normal)
             cov = proj @ cov @ proj
@@ -851,6 +938,23 @@ class FusedMethod(Method[FusedState]):
             tag.flag("height_clamped", f"z held at the {self.options.branch} branch's bound, the antennas' "
                      "height: the range is too short for the bearing to reach the tag's side of it")
         self._after_solve(tag, obs, p, cov, chi2, dof, state, loss(p)[0], rssi_sd)
+
+    @staticmethod
+    def _with_rival(tag: TagEstimate, p: np.ndarray, cov: np.ndarray | None, other_m: np.ndarray,
+                    cost_gap: float) -> np.ndarray | None:
+        """The covariance of the two solutions' mixture, each weighed by its likelihood
+        (``exp(-cost)``): ``C + w (1 - w) d d^T``, d between them, w the rival's weight; and
+        ``height_ambiguous`` where the rival is a near tie (`AMBIGUOUS_COST`) outside the
+        best one's 95 % ellipsoid."""
+        d = other_m - p
+        w = 1.0 / (1.0 + math.exp(min(cost_gap, 50.0)))
+        outside = cov is None or float(d @ np.linalg.pinv(cov) @ d) > CHI2_95_3D
+        if cost_gap < AMBIGUOUS_COST and outside:
+            apart_cm = 100 * float(np.linalg.norm(d))
+            tag.flag("height_ambiguous", f"with its own image paths taken out, the ranges fit a position "
+                     f"{apart_cm:.0f} cm away about as well (z = {100 * other_m[2]:.0f} cm against "
+                     f"{100 * p[2]:.0f} cm)")
+        return None if cov is None else cov + w * (1.0 - w) * np.outer(d, d)
 
     def _bent_bearings(self, terms: list, p: np.ndarray, state: FusedState, epc: str) -> bool:
         """How far the scene's reflectors may move each spin's lobe centre for a tag near
@@ -880,19 +984,23 @@ class FusedMethod(Method[FusedState]):
         return changed
 
     @staticmethod
-    def _best_height(residuals, x0: np.ndarray, z_lo: float, z_hi: float) -> float:
-        """Where the solve starts in height: the least robust cost over the whole span, in
-        `HEIGHT_SCAN_M` steps, at the start's x and y. A bearing fixes x and y well; the height
-        comes from ranges that multipath bends, and the cost can have more than one valley
-        in z, so a local solve from one start may settle in the wrong one."""
+    def _height_valleys(residuals, x0: np.ndarray, z_lo: float, z_hi: float) -> list[float]:
+        """Where the solve starts in height: the valleys of the robust cost over the whole span,
+        in `HEIGHT_SCAN_M` steps at the start's x and y, least cost first (the first is the
+        start). A bearing fixes x and y well; the height comes from ranges that multipath
+        bends, and the cost can have more than one valley in z, so a local solve from one
+        start may settle in the wrong one."""
         zs = np.arange(z_lo + 1e-3, z_hi - 1e-3, HEIGHT_SCAN_M)
         if zs.size < 2:
-            return float(x0[2])
+            return [float(x0[2])]
         costs = []
         for z in zs:
             r = residuals(np.array([x0[0], x0[1], z]))
             costs.append(float(np.sum(np.sqrt(1.0 + r * r / 4.0))))  # soft-L1, f_scale 2, up to constants
-        return float(zs[int(np.argmin(costs))])
+        c = np.array(costs)
+        pad = np.concatenate([[np.inf], c, [np.inf]])
+        low = np.flatnonzero((c <= pad[:-2]) & (c < pad[2:]))
+        return [float(zs[i]) for i in low[np.argsort(c[low], kind="stable")]]
 
     def _after_solve(self, tag, obs, p, cov, chi2, dof, state: FusedState, lost: float = 0.0,
                      rssi_sd: float = 1.0) -> None:

@@ -344,6 +344,9 @@ def tag_report(tag: TagEstimate, method: str = "", pending: bool = False) -> str
             ripple_m = d.get("phase_ripple_shift_m", 0.0)
             if abs(ripple_m) >= 0.01:
                 parts.append(f"taking out the RSSI ripple's multipath moved it {100 * ripple_m:+.0f} cm")
+            image_m = d.get("phase_image_shift_m", 0.0)
+            if abs(image_m) >= 0.01:
+                parts.append(f"its own image paths read it {100 * image_m:+.0f} cm, taken out")
         if d.get("lobe_bend_deg", 0.0) >= 0.5:  # fused: the scene's reflectors may bend the lobe
             parts.append(f"reflectors may bend the lobe {d['lobe_bend_deg']:.1f}° (in the bearing's ±)")
         if "multipath_gamma" in d:
