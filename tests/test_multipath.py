@@ -284,11 +284,13 @@ def test_fused_takes_a_targets_own_floor_path_out_where_two_antennas_range_it():
         assert cal.multipath is None  # not significant on four references
         assert (cal.image_gamma is not None) == on
     assert err[False].size == err[True].size == 20
-    assert err[False].max() > 0.1
-    assert err[True].mean() < 0.6 * err[False].mean()
-    assert np.median(err[True]) < 0.6 * np.median(err[False])
-    # (not every tag: one on the antennas' baseline, where the bearings give nothing across,
-    # has two ranges for two unknowns, and a shift that turns with both can settle wrong)
+    lifted = err[False] > 0.09  # the targets the floor had lifted by a decimetre or more
+    assert lifted.sum() >= 4
+    assert np.all(err[True][lifted] < 0.55 * err[False][lifted])
+    assert err[True].mean() < 0.7 * err[False].mean()
+    # the rest within a few cm of where they were (a near tie of two heights is placed
+    # between them, `FusedMethod._with_rival`, a few cm from either)
+    assert np.all(err[True][~lifted] < err[False][~lifted] + 0.03)
 
 
 def test_one_range_is_not_corrected_for_the_targets_own_image_paths():

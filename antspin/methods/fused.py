@@ -928,7 +928,8 @@ class FusedMethod(Method[FusedState]):
             except np.linalg.LinAlgError:
                 cov = None
         if rival is not None:
-            cov = self._with_rival(tag, p, cov, *rival)
+            p, cov = self._with_rival(tag, p, cov, rival[0], rival[1] / birge)
+            tag.position_m = p
         if cov is not None and normal is not None:
             proj = np.eye(3) - np.outer(normal, normal)
             cov = proj @ cov @ proj
@@ -941,11 +942,13 @@ class FusedMethod(Method[FusedState]):
 
     @staticmethod
     def _with_rival(tag: TagEstimate, p: np.ndarray, cov: np.ndarray | None, other_m: np.ndarray,
-                    cost_gap: float) -> np.ndarray | None:
-        """The covariance of the two solutions' mixture, each weighed by its likelihood
-        (``exp(-cost)``): ``C + w (1 - w) d d^T``, d between them, w the rival's weight; and
-        ``height_ambiguous`` where the rival is a near tie (`AMBIGUOUS_COST`) outside the
-        best one's 95 % ellipsoid."""
+                    cost_gap: float) -> tuple[np.ndarray, np.ndarray | None]:
+        """The mean and covariance of the two solutions' mixture, each weighed by its
+        likelihood (``exp(-cost)``, the gap in units of the fit's own scatter): ``p + w d`` and
+        ``C + w (1 - w) d d^T``, d from the best to the rival, w the rival's weight (the
+        posterior mean is the estimate of least mean square error: a near tie is placed
+        between the two, not on the one that won by a hair); and ``height_ambiguous`` where
+        the rival is a near tie (`AMBIGUOUS_COST`) outside the best one's 95 % ellipsoid."""
         d = other_m - p
         w = 1.0 / (1.0 + math.exp(min(cost_gap, 50.0)))
         outside = cov is None or float(d @ np.linalg.pinv(cov) @ d) > CHI2_95_3D
@@ -954,7 +957,7 @@ class FusedMethod(Method[FusedState]):
             tag.flag("height_ambiguous", f"with its own image paths taken out, the ranges fit a position "
                      f"{apart_cm:.0f} cm away about as well (z = {100 * other_m[2]:.0f} cm against "
                      f"{100 * p[2]:.0f} cm)")
-        return None if cov is None else cov + w * (1.0 - w) * np.outer(d, d)
+        return p + w * d, None if cov is None else cov + w * (1.0 - w) * np.outer(d, d)
 
     def _bent_bearings(self, terms: list, p: np.ndarray, state: FusedState, epc: str) -> bool:
         """How far the scene's reflectors may move each spin's lobe centre for a tag near
