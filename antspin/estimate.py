@@ -167,6 +167,13 @@ def _finite(doc: Any) -> Any:
     return doc
 
 
+def _plain(value: Any) -> Any:
+    """json's ``default`` for what `_finite` turns into Python numbers: numpy scalars."""
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"{type(value).__name__} is not JSON serializable")
+
+
 def _degrees(x: float | None) -> float | None:
     return None if x is None else _num(math.degrees(x) % 360.0, 3)
 
@@ -211,6 +218,10 @@ class Estimates:
 
     def to_json(self) -> dict[str, Any]:
         """The estimates document of the capture-format spec (extra keys are allowed)."""
+        return _finite(self._document())
+
+    def _document(self) -> dict[str, Any]:
+        """`to_json` before `_finite`: numpy scalars, NaN and infinity left where they are."""
 
         def spin_doc(s: SpinEstimate) -> dict:
             doc = {"bearing_deg": _degrees(s.bearing_rad), "distance_m": _num(s.distance_m),
@@ -248,7 +259,7 @@ class Estimates:
                "summary": self.summary(), "options": self.options}
         if self.warnings:
             doc["warnings"] = dict(self.warnings)
-        return _finite(doc)
+        return doc
 
     def json_text(self) -> str:
         """The estimates document (`to_json`) as `write_json` writes it: a line per tag (and
@@ -258,13 +269,22 @@ class Estimates:
         def dumps(value) -> str:
             return json.dumps(value, allow_nan=False)
 
+        def dumps_tag(doc) -> str:
+            """A tag's line as `_finite` would leave it, by the C encoder alone where nothing
+            in it is NaN or infinite (numpy floats are floats to it; other numpy scalars go
+            through `_plain`); else through `_finite` first."""
+            try:
+                return json.dumps(doc, allow_nan=False, default=_plain)
+            except ValueError:
+                return dumps(_finite(doc))
+
         lines = []
-        for key, value in self.to_json().items():
+        for key, value in self._document().items():
             if key in ("tags", "references") and value:
-                body = ",\n".join("  " + dumps(t) for t in value)
+                body = ",\n".join("  " + dumps_tag(t) for t in value)
                 lines.append(f" {dumps(key)}: [\n{body}\n ]")
             else:
-                lines.append(f" {dumps(key)}: {dumps(value)}")
+                lines.append(f" {dumps(key)}: {dumps(_finite(value))}")
         return "{\n" + ",\n".join(lines) + "\n}\n"
 
     def csv_text(self) -> str:

@@ -198,3 +198,33 @@ def test_grouping_by_tag_and_antenna_keeps_each_groups_time_order(n_tags):
     for (e, a), idx in list(groups.items())[:: max(1, len(groups) // 500)]:
         want = np.flatnonzero((epc == int(e[1:])) & (antenna == ("A", "B").index(a)))
         assert np.array_equal(idx, want), (e, a)
+
+
+def test_the_estimates_text_is_what_finite_then_json_gave():
+    """`json_text` sends a tag's line through json's C encoder alone where it can: the same
+    text, byte for byte, as every line through `_finite` first (the way before), numpy
+    scalars, NaN and infinity in a spin's details included."""
+    import json
+
+    from antspin.estimate import _finite
+
+    est = antspin.locate(antspin.read_capture(ROOT / "captures" / "paper-2d-sample"), method="paper")
+    spins = [s for t in est.tags for s in t.spins.values()]
+    spins[0].details.update(odd_int=np.int64(7), odd_float=np.float32(0.25), odd_bool=np.bool_(True),
+                            odd_list=[np.float64(1.5), np.nan], odd_inf=float("inf"))
+    spins[1].details.update(plain=np.float64(2.0) / 3)
+
+    def before(doc) -> str:
+        lines = []
+        for key, value in _finite(doc).items():
+            if key in ("tags", "references") and value:
+                body = ",\n".join("  " + json.dumps(t, allow_nan=False) for t in value)
+                lines.append(f" {json.dumps(key)}: [\n{body}\n ]")
+            else:
+                lines.append(f" {json.dumps(key)}: {json.dumps(value, allow_nan=False)}")
+        return "{\n" + ",\n".join(lines) + "\n}\n"
+
+    text = est.json_text()
+    assert text == before(est._document())
+    doc = json.loads(text)
+    assert doc["tags"][0]["spins"][spins[0].spin]["odd_list"] == [1.5, None]
