@@ -253,6 +253,9 @@ def _blocked(a_m: np.ndarray, b_m: np.ndarray, boxes, tag_m: np.ndarray) -> np.n
     crosses it too."""
     hit = np.zeros(a_m.shape[0], dtype=bool)
     for c, rot, half in boxes:
+        within = np.all(np.abs((tag_m - c) @ rot.T) < half, axis=1)
+        if within.all():
+            continue  # every row's tag is inside it: it blocks none of their paths
         a, d = (a_m - c) @ rot.T, (b_m - a_m) @ rot.T
         with np.errstate(divide="ignore", invalid="ignore"):
             t1, t2 = (-half - a) / d, (half - a) / d
@@ -261,7 +264,6 @@ def _blocked(a_m: np.ndarray, b_m: np.ndarray, boxes, tag_m: np.ndarray) -> np.n
         inside = (np.abs(d) > 1e-12) | (np.abs(a) <= half)  # parallel to a slab: inside it or never
         enter = np.max(np.maximum(lo, 0.0), axis=1)
         leave = np.min(np.minimum(hi, 1.0), axis=1)
-        within = np.all(np.abs((tag_m - c) @ rot.T) < half, axis=1)
         hit |= np.all(inside, axis=1) & (enter < leave) & ~within
     return hit
 
@@ -302,16 +304,18 @@ def prior_gamma(reflectors: list[SceneReflector]) -> np.ndarray:
 
 def shift_at_m(antenna: Antenna, centre_m: np.ndarray, tag_m: np.ndarray, q: float,
                reflectors: list[SceneReflector], scene: Scene | None, gamma: np.ndarray,
-               f_hz: np.ndarray) -> float:
-    """The range a tag at ``tag_m`` reads too long (m) from the image paths (`image_paths`,
-    `apparent_shift_m`), each reflector at its ``gamma``: what a solve subtracts from its
-    phase range at each position it tries. The shift turns with the image path's phase,
-    a wavelength of excess path, so it is only worth taking out where the position is
-    known to a few centimetres: inside the solve, not at a first guess."""
+               f_hz: np.ndarray) -> np.ndarray:
+    """The range a tag at each row of ``tag_m`` (n, 3) reads too long (m, (n,)) from the
+    image paths (`image_paths`, `apparent_shift_m`), each reflector at its ``gamma``: what a
+    solve subtracts from its phase range at the positions it tries (rows, so that a finite
+    difference's six are one call). The shift turns with the image path's phase, a
+    wavelength of excess path, so it is only worth taking out where the position is known
+    to a few centimetres: inside the solve, not at a first guess."""
+    tag_m = np.atleast_2d(np.asarray(tag_m, dtype=float))
     excess, rel = image_paths(antenna, centre_m, tag_m, q, reflectors, scene)
     if not np.any(rel):
-        return 0.0
-    return float(apparent_shift_m(excess, rel, gamma, f_hz)[0])
+        return np.zeros(tag_m.shape[0])
+    return apparent_shift_m(excess, rel, gamma, f_hz)
 
 
 @dataclass(frozen=True)

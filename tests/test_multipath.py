@@ -260,9 +260,14 @@ def test_shift_at_a_position_is_the_image_paths_slope_and_the_prior_is_the_floor
     c = ant.phase_centre_m(math.atan2(tag[1], tag[0]))
     excess, rel = mp.image_paths(ant, c, tag, 6.7, refl, scene)
     want = mp.apparent_shift_m(excess, rel, gamma, F_HZ)[0]
-    assert mp.shift_at_m(ant, c, tag, 6.7, refl, scene, gamma, F_HZ) == pytest.approx(want, abs=1e-12)
+    assert mp.shift_at_m(ant, c, tag, 6.7, refl, scene, gamma, F_HZ)[0] == pytest.approx(want, abs=1e-12)
     assert abs(want) > 1e-3  # the floor reaches this tag
-    assert mp.shift_at_m(ant, c, tag, 6.7, refl, scene, 0 * gamma, F_HZ) == 0.0
+    assert mp.shift_at_m(ant, c, tag, 6.7, refl, scene, 0 * gamma, F_HZ)[0] == 0.0
+    # rows at once, as a solve's finite differences ask: each row as alone
+    rows = tag + np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.3], [0.2, -0.1, -0.2]])
+    one_by_one = [mp.shift_at_m(ant, c, r, 6.7, refl, scene, gamma, F_HZ)[0] for r in rows]
+    together = mp.shift_at_m(ant, c, rows, 6.7, refl, scene, gamma, F_HZ)
+    assert np.allclose(together, one_by_one, rtol=0, atol=1e-12)
 
 
 def test_fused_takes_a_targets_own_floor_path_out_where_two_antennas_range_it():

@@ -169,6 +169,31 @@ class TagLobe:
         return math.hypot(self.fit.se_rad, self.distortion_rad)
 
 
+class ImageShift:
+    """A target's image-path shift of one range as a function of its position
+    (`antspin.multipath.shift_at_m`, rows at a time): at a point, its gradient by central
+    differences (the six points in one call), and the height scan's points computed at
+    once beforehand (`prime`) and looked up."""
+
+    def __init__(self, rows):
+        self._rows = rows
+        self._known: dict[tuple[float, ...], float] = {}
+
+    def prime(self, points_m: np.ndarray) -> None:
+        self._known.update(zip(map(tuple, points_m.tolist()), self._rows(points_m).tolist(), strict=True))
+
+    def at(self, p_m: np.ndarray) -> float:
+        key = tuple(p_m.tolist())
+        if key in self._known:
+            return self._known[key]
+        return float(self._rows(p_m[None])[0])
+
+    def gradient(self, p_m: np.ndarray) -> np.ndarray:
+        h = np.eye(3) * IMAGE_STEP_M
+        s = self._rows(np.vstack([p_m + h, p_m - h]))
+        return (s[:3] - s[3:]) / (2 * IMAGE_STEP_M)
+
+
 @dataclass
 class SpinCalibration:
     """What the references of one spin give every target of it."""
@@ -742,8 +767,12 @@ class FusedMethod(Method[FusedState]):
         if cal is None or cal.image_gamma is None or not np.any(cal.image_gamma) or lobe is None \
                 or lobe.phases is None:
             return None
-        f_hz, q, gamma = lobe.phases.f_hz, cal.shape.q, cal.image_gamma
-        return lambda p: multipath.shift_at_m(ant, centre_m, p, q, state.reflectors, state.scene, gamma, f_hz)
+        f_hz, q, gamma, reflectors, scene = (lobe.phases.f_hz, cal.shape.q, cal.image_gamma, state.reflectors,
+                                             state.scene)
+
+        def rows(points_m):
+            return multipath.shift_at_m(ant, centre_m, points_m, q, reflectors, scene, gamma, f_hz)
+        return ImageShift(rows)
 
     def _start(self, obs, plane: Plane | None) -> np.ndarray | None:
         """Where the solve starts: Eq. 15 (generalised) from the spin with a phase range (else
@@ -832,7 +861,7 @@ class FusedMethod(Method[FusedState]):
                 off = float(wrap_pi(math.atan2(v[1], v[0]) - e.bearing_rad))
                 out.append(off / (sd_b_wide if wide else sd_b))
                 if ranged is not None:
-                    seen = rng if image is None else rng + image(p)  # the range the phase reads at p
+                    seen = rng if image is None else rng + image.at(p)  # the range the phase reads at p
                     out.append((seen - ranged[0]) / (ranged[2] if wide else ranged[1]))
                 if pl is not None:
                     pred = pl.predict_dbm(ant.id, rng, elevation_rad(ant, c, p)) - lost_here
@@ -860,8 +889,7 @@ class FusedMethod(Method[FusedState]):
                     if image is not None and not wide:
                         # the image paths' shift steers the solve; like the loss, it is not counted
                         # as knowing the position: its phase rests on a Gamma and a floor plan
-                        d_rng = d_rng + np.array([(image(p + h) - image(p - h)) / (2 * IMAGE_STEP_M)
-                                                  for h in np.eye(3) * IMAGE_STEP_M])
+                        d_rng = d_rng + image.gradient(p)
                     rows.append(d_rng / (ranged[2] if wide else ranged[1]))
                 if pl is not None:
                     h = math.sqrt(h2)
@@ -889,6 +917,9 @@ class FusedMethod(Method[FusedState]):
         free_height = normal is None or abs(normal[2]) < VERTICAL_NORMAL_Z
         valleys, rival = [], None
         if free_height and np.isfinite(lo[2]) and np.isfinite(hi[2]):
+            for image in images:  # the scan's positions in one call each
+                if image is not None:
+                    image.prime(self._scan_points(x0, lo[2], hi[2]))
             valleys = self._height_valleys(residuals, x0, lo[2], hi[2])
             x0[2] = valleys[0] if valleys else x0[2]
         from scipy.optimize import least_squares  # imported here: it costs half a second to load
@@ -913,7 +944,7 @@ class FusedMethod(Method[FusedState]):
         tag.position_m = p
         for (_a, e, *_rest), image in zip(terms, images, strict=True):
             if image is not None:
-                e.details["phase_image_shift_m"] = image(p)
+                e.details["phase_image_shift_m"] = image.at(p)
         dof = sol.fun.size - 3
         raw = sol.fun  # the residuals at the solution, before the loss
         chi2 = float(np.sum(raw ** 2))
@@ -987,18 +1018,26 @@ class FusedMethod(Method[FusedState]):
         return changed
 
     @staticmethod
+    def _scan_points(x0: np.ndarray, z_lo: float, z_hi: float) -> np.ndarray:
+        """The positions of the height scan (`_height_valleys`): x0's x and y, every
+        `HEIGHT_SCAN_M` over the span."""
+        zs = np.arange(z_lo + 1e-3, z_hi - 1e-3, HEIGHT_SCAN_M)
+        return np.column_stack([np.full(zs.size, x0[0]), np.full(zs.size, x0[1]), zs])
+
+    @staticmethod
     def _height_valleys(residuals, x0: np.ndarray, z_lo: float, z_hi: float) -> list[float]:
         """Where the solve starts in height: the valleys of the robust cost over the whole span,
         in `HEIGHT_SCAN_M` steps at the start's x and y, least cost first (the first is the
         start). A bearing fixes x and y well; the height comes from ranges that multipath
         bends, and the cost can have more than one valley in z, so a local solve from one
         start may settle in the wrong one."""
-        zs = np.arange(z_lo + 1e-3, z_hi - 1e-3, HEIGHT_SCAN_M)
+        points = FusedMethod._scan_points(x0, z_lo, z_hi)
+        zs = points[:, 2]
         if zs.size < 2:
             return [float(x0[2])]
         costs = []
-        for z in zs:
-            r = residuals(np.array([x0[0], x0[1], z]))
+        for point in points:
+            r = residuals(point)
             costs.append(float(np.sum(np.sqrt(1.0 + r * r / 4.0))))  # soft-L1, f_scale 2, up to constants
         c = np.array(costs)
         pad = np.concatenate([[np.inf], c, [np.inf]])
