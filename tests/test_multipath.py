@@ -317,4 +317,6 @@ def test_one_range_is_not_corrected_for_the_targets_own_image_paths():
     assert len(shifts) == 40
     tag, shift = max(shifts, key=lambda x: abs(x[1]))
     assert abs(shift) > 0.05
-    assert f"its own image paths read it {100 * shift:+.0f} cm, taken out" in tag_report(tag, "fused")
+    text = tag_report(tag, "fused")
+    assert f"its own image paths read it {100 * shift:+.0f} cm, taken out" in text
+    assert "references' floor path taken out (Γ -0.39 assumed" in text  # four references fit no Γ

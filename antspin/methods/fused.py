@@ -690,6 +690,8 @@ class FusedMethod(Method[FusedState]):
             if mp is not None:
                 est.details.update(multipath_gamma=mp.gamma,
                                    multipath_reference_rms_m=[mp.rms_before_m, mp.rms_after_m])
+            elif cal.image_gamma is not None and cal.image_gamma_sd > 0:  # not measured: the floor's prior
+                est.details["multipath_gamma_assumed"] = multipath.FLOOR_GAMMA_PRIOR
             if len(rejected) > 0.25 * (carriers + len(rejected)):
                 tag.flag("phase_multipath", f"spin {sid}: {len(rejected)} of {carriers + len(rejected)} "
                          "carriers off the phase line (multipath)")

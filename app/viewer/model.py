@@ -351,6 +351,9 @@ def tag_report(tag: TagEstimate, method: str = "", pending: bool = False) -> str
             parts.append(f"reflectors may bend the lobe {d['lobe_bend_deg']:.1f}° (in the bearing's ±)")
         if "multipath_gamma" in d:
             parts.append(f"references' image paths taken out (Γ {d['multipath_gamma']:+.2f})")
+        elif "multipath_gamma_assumed" in d:
+            parts.append(f"references' floor path taken out (Γ {d['multipath_gamma_assumed']:+.2f} assumed, "
+                         "concrete's: too few references to fit it)")
         if "theta_e_deg" in d:
             parts.append(f"θ_in {d['theta_in_deg'] % 360:.1f}°, θ_out {d['theta_out_deg'] % 360:.1f}°, "
                          f"θ_e {d['theta_e_deg'] % 360:.1f}°")
