@@ -127,18 +127,25 @@ def test_fit_gamma_keeps_its_false_alarms_to_the_tests_level():
     assert hits / 900 < 0.075
 
 
+def _fused_errors(cap, **options):
+    """`fused`'s position errors (m) of the located targets of a simulated capture, and the
+    method (its `_state` kept for the test to look into)."""
+    truth = {t.epc: t.position_m for t in cap.scene.targets}
+    m = get_method("fused", **options)
+    est = m.locate(cap)
+    return np.array([np.linalg.norm(t.position_m - truth[t.epc]) for t in est.tags if t.located]), m
+
+
 def test_fused_corrects_the_references_for_the_courier_rooms_floor_and_ceiling():
     """Eight references at 0.15 and 1.45 m by the floor and under a ceiling: their own image
     paths had bent the carrier offsets every target is ranged against. Corrected, the
     references range among themselves to a few cm and the targets are placed better."""
     scene, params = load_scene(SCENES / "courier-room.json")
     cap = simulate(scene, params, seed=0)
-    truth = {t.epc: t.position_m for t in scene.targets}
     errors = {}
     for on in (False, True):
-        m = get_method("fused", multipath=on)
-        est = m.locate(cap)
-        errors[on] = np.mean([np.linalg.norm(t.position_m - truth[t.epc]) for t in est.tags if t.located])
+        err, m = _fused_errors(cap, multipath=on)
+        errors[on] = err.mean()
         fit = m._state.calibration["A1"].multipath
         if on:
             assert fit is not None and -0.8 <= fit.gamma <= -0.2 and fit.references == 8
@@ -279,12 +286,9 @@ def test_fused_takes_a_targets_own_floor_path_out_where_two_antennas_range_it():
 
     scene, params = load_scene(SCENES / "paper-3d.json")
     cap = simulate(scene, dataclasses.replace(params, phase_read_sigma_rad=0.0), seed=5)
-    truth = {t.epc: t.position_m for t in scene.targets}
     err = {}
     for on in (False, True):
-        m = get_method("fused", target_images=on)
-        est = m.locate(cap)
-        err[on] = np.array([np.linalg.norm(t.position_m - truth[t.epc]) for t in est.tags if t.located])
+        err[on], m = _fused_errors(cap, target_images=on)
         cal = m._state.calibration["A1"]
         assert cal.multipath is None  # not significant on four references
         assert (cal.image_gamma is not None) == on
