@@ -171,27 +171,34 @@ class TagLobe:
 
 class ImageShift:
     """A target's image-path shift of one range as a function of its position
-    (`antspin.multipath.shift_at_m`, rows at a time): at a point, its gradient by central
-    differences (the six points in one call), and the height scan's points computed at
-    once beforehand (`prime`) and looked up."""
+    (`antspin.multipath.shift_at_m`, rows at a time): at a point with its gradient by central
+    differences, the seven points in one call (a solve asks for the gradient where it has
+    just asked for the value), and the height scan's points computed at once beforehand
+    (`prime`) and looked up."""
 
     def __init__(self, rows):
         self._rows = rows
         self._known: dict[tuple[float, ...], float] = {}
+        self._slope: tuple[tuple[float, ...], np.ndarray] | None = None
 
     def prime(self, points_m: np.ndarray) -> None:
         self._known.update(zip(map(tuple, points_m.tolist()), self._rows(points_m).tolist(), strict=True))
 
     def at(self, p_m: np.ndarray) -> float:
         key = tuple(p_m.tolist())
-        if key in self._known:
-            return self._known[key]
-        return float(self._rows(p_m[None])[0])
+        if key not in self._known:
+            h = np.eye(3) * IMAGE_STEP_M
+            s = self._rows(np.vstack([p_m[None], p_m + h, p_m - h]))
+            self._known[key] = float(s[0])
+            self._slope = (key, (s[1:4] - s[4:]) / (2 * IMAGE_STEP_M))
+        return self._known[key]
 
     def gradient(self, p_m: np.ndarray) -> np.ndarray:
-        h = np.eye(3) * IMAGE_STEP_M
-        s = self._rows(np.vstack([p_m + h, p_m - h]))
-        return (s[:3] - s[3:]) / (2 * IMAGE_STEP_M)
+        key = tuple(p_m.tolist())
+        if self._slope is None or self._slope[0] != key:
+            self._known.pop(key, None)  # (a primed point has its value, not its slope)
+            self.at(p_m)
+        return self._slope[1]
 
 
 @dataclass
