@@ -102,8 +102,9 @@ IMAGE_STEP_M = 1e-5
 #: best for the height to count as measured: chi-square 3.84, the 95 % likelihood-ratio
 #: test of one parameter (Wilks), halved
 AMBIGUOUS_COST = 3.84 / 2
-#: chi-square's 95 % point on three degrees of freedom
+#: chi-square's 95 % points on three and two degrees of freedom
 CHI2_95_3D = 7.81
+CHI2_95_2D = 5.99
 
 
 @dataclass(frozen=True)
@@ -697,7 +698,7 @@ class FusedMethod(Method[FusedState]):
             if mp is not None:
                 est.details.update(multipath_gamma=mp.gamma,
                                    multipath_reference_rms_m=[mp.rms_before_m, mp.rms_after_m])
-            elif cal.image_gamma is not None and cal.image_gamma_sd > 0:  # not measured: the floor's prior
+            elif cal.image_gamma is not None and cal.image_gamma_sd > 0 and np.any(cal.image_gamma):  # prior
                 est.details["multipath_gamma_assumed"] = multipath.FLOOR_GAMMA_PRIOR
             if len(rejected) > 0.25 * (carriers + len(rejected)):
                 tag.flag("phase_multipath", f"spin {sid}: {len(rejected)} of {carriers + len(rejected)} "
@@ -857,9 +858,11 @@ class FusedMethod(Method[FusedState]):
         # a target's own image paths are taken out only where phase ranges from two antenna
         # positions or more fix it: the shift turns with the position, so one range corrected
         # for it fits several heights as well as the true one
-        positions = {tuple(np.round(a.position_m, 3)) for a, _e, _p, _c, _b, _w, r in terms if r is not None}
-        images = [self._images_of(tag.epc, ant, e, c) if ranged is not None and len(positions) > 1 else None
+        images = [self._images_of(tag.epc, ant, e, c) if ranged is not None else None
                   for ant, e, _pl, c, _b, _bw, ranged in terms]
+        if len({tuple(np.round(t[0].position_m, 3)) for t, im in zip(terms, images, strict=True)
+                if im is not None}) < 2:
+            images = [None] * len(terms)
 
         def residuals(p, wide=False):
             out = [] if normal is None else [float(normal @ (p - plane.point_m)) / PLANE_SD_M]
@@ -935,9 +938,13 @@ class FusedMethod(Method[FusedState]):
 
         sol = least_squares(residuals, x0, jac=jacobian, bounds=(lo, hi), loss="soft_l1", f_scale=2.0,
                             method="trf")
+        if self._bent_bearings(terms, sol.x, state, tag.epc):  # solved again with the bearings' new weights
+            sol = least_squares(residuals, sol.x, jac=jacobian, bounds=(lo, hi), loss="soft_l1", f_scale=2.0,
+                                method="trf")
         if any(image is not None for image in images) and len(valleys) > 1:
             # the image paths' shift turns with the height, so the ranges may fit another one
-            # as well: solved from the next valley too, the better kept, and a near tie said
+            # as well: solved from the next valley too (with the same weights), the better kept
+            # and the two mixed below
             x1 = x0.copy()
             x1[2] = valleys[1]
             other = least_squares(residuals, x1, jac=jacobian, bounds=(lo, hi), loss="soft_l1", f_scale=2.0,
@@ -946,14 +953,8 @@ class FusedMethod(Method[FusedState]):
                 sol, other = other, sol
             if float(np.linalg.norm(other.x - sol.x)) > self.options.tolerance_m / 3:
                 rival = (other.x, float(other.cost - sol.cost))
-        if self._bent_bearings(terms, sol.x, state, tag.epc):  # solved again with the bearings' new weights
-            sol = least_squares(residuals, sol.x, jac=jacobian, bounds=(lo, hi), loss="soft_l1", f_scale=2.0,
-                                method="trf")
         p = sol.x
         tag.position_m = p
-        for (_a, e, *_rest), image in zip(terms, images, strict=True):
-            if image is not None:
-                e.details["phase_image_shift_m"] = image.at(p)
         dof = sol.fun.size - 3
         raw = sol.fun  # the residuals at the solution, before the loss
         chi2 = float(np.sum(raw ** 2))
@@ -968,13 +969,16 @@ class FusedMethod(Method[FusedState]):
             except np.linalg.LinAlgError:
                 cov = None
         if rival is not None:
-            p, cov = self._with_rival(tag, p, cov, rival[0], rival[1] / birge)
+            p, cov = self._with_rival(tag, p, cov, rival[0], rival[1] / birge, normal)
             tag.position_m = p
+        for (_a, e, *_rest), image in zip(terms, images, strict=True):
+            if image is not None:
+                e.details["phase_image_shift_m"] = image.at(p)
         if cov is not None and normal is not None:
             proj = np.eye(3) - np.outer(normal, normal)
             cov = proj @ cov @ proj
         tag.covariance_m2 = cov
-        at_branch = abs(p[2] - (min(heights) if self.options.branch == "below" else max(heights))) < 1e-3
+        at_branch = abs(sol.x[2] - (min(heights) if self.options.branch == "below" else max(heights))) < 1e-3
         if sol.active_mask[2] != 0 and at_branch:
             tag.flag("height_clamped", f"z held at the {self.options.branch} branch's bound, the antennas' "
                      "height: the range is too short for the bearing to reach the tag's side of it")
@@ -982,16 +986,25 @@ class FusedMethod(Method[FusedState]):
 
     @staticmethod
     def _with_rival(tag: TagEstimate, p: np.ndarray, cov: np.ndarray | None, other_m: np.ndarray,
-                    cost_gap: float) -> tuple[np.ndarray, np.ndarray | None]:
+                    cost_gap: float, normal: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray | None]:
         """The mean and covariance of the two solutions' mixture, each weighed by its
         likelihood (``exp(-cost)``, the gap in units of the fit's own scatter): ``p + w d`` and
         ``C + w (1 - w) d d^T``, d from the best to the rival, w the rival's weight (the
         posterior mean is the estimate of least mean square error: a near tie is placed
         between the two, not on the one that won by a hair); and ``height_ambiguous`` where
-        the rival is a near tie (`AMBIGUOUS_COST`) outside the best one's 95 % ellipsoid."""
+        the rival is a near tie (`AMBIGUOUS_COST`) outside the best one's 95 % ellipsoid (its
+        ellipse, on a plane ``normal``: in the plane, on two degrees of freedom)."""
         d = other_m - p
         w = 1.0 / (1.0 + math.exp(min(cost_gap, 50.0)))
-        outside = cov is None or float(d @ np.linalg.pinv(cov) @ d) > CHI2_95_3D
+        if cov is None:
+            outside = True
+        elif normal is None:
+            outside = float(d @ np.linalg.pinv(cov) @ d) > CHI2_95_3D
+        else:
+            proj = np.eye(3) - np.outer(normal, normal)
+            flat = proj @ d
+            outside = float(flat @ np.linalg.pinv(proj @ cov @ proj, rcond=1e-9) @ flat) > CHI2_95_2D
         if cost_gap < AMBIGUOUS_COST and outside:
             apart_cm = 100 * float(np.linalg.norm(d))
             tag.flag("height_ambiguous", f"with its own image paths taken out, the ranges fit a position "

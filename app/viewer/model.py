@@ -353,7 +353,7 @@ def tag_report(tag: TagEstimate, method: str = "", pending: bool = False) -> str
             parts.append(f"references' image paths taken out (Γ {d['multipath_gamma']:+.2f})")
         elif "multipath_gamma_assumed" in d:
             parts.append(f"references' floor path taken out (Γ {d['multipath_gamma_assumed']:+.2f} assumed, "
-                         "concrete's: too few references to fit it)")
+                         "concrete's: the references could not fit it)")
         if "theta_e_deg" in d:
             parts.append(f"θ_in {d['theta_in_deg'] % 360:.1f}°, θ_out {d['theta_out_deg'] % 360:.1f}°, "
                          f"θ_e {d['theta_e_deg'] % 360:.1f}°")
