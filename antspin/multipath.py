@@ -34,10 +34,9 @@ from .scene import Antenna, Scene
 GAMMA_MAX = 0.9
 #: The floor's Gamma where the references cannot measure it: concrete at normal incidence,
 #: ITU-R P.2040-1 Table 3 (relative permittivity 5.31 at 1 GHz), (1 - sqrt 5.31) / (1 + sqrt 5.31),
-#: real and negative (a denser medium turns the wave by pi); sd 0.15 spans wood floors to wet
-#: concrete (0.2-0.6 there).
+#: real and negative (a denser medium turns the wave by pi). Floors spread about it by some
+#: 0.15 (wood to wet concrete, 0.2-0.6), which the ranges' sd does not count yet.
 FLOOR_GAMMA_PRIOR = -0.39
-FLOOR_GAMMA_PRIOR_SD = 0.15
 
 
 @dataclass(frozen=True)

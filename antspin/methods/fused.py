@@ -214,9 +214,8 @@ class SpinCalibration:
     #: the shared reflection coefficient its references' carrier offsets were corrected for
     multipath: GammaFit | None = None
     #: each scene reflector's Gamma the references' offsets were corrected for, and the
-    #: targets' ranges are (None: neither), and its sd where it is the prior, not a fit
+    #: targets' ranges are (None: neither); the floor's prior where ``multipath`` is None
     image_gamma: np.ndarray | None = None
-    image_gamma_sd: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -376,24 +375,21 @@ class FusedMethod(Method[FusedState]):
         fitted = [r for r in refs if lobes[r.epc].fit is not None]
         timing = self._timing(view, fitted, lobes, exclude=None)
         offsets = self._offsets(view, fitted, lobes)
-        fit, gamma, gamma_sd = None, None, 0.0
+        fit, gamma = None, None
         if self.options.multipath:
             mp = self._multipath(view, fitted, lobes, offsets, scene, shape.q, reflectors)
             if mp is not None:
-                fit, gamma = mp[0], np.full(len(reflectors), mp[0].gamma)
-            elif self.options.target_images and fitted and reflectors:
+                fit, offsets = mp
+                gamma = np.full(len(reflectors), fit.gamma)
+            elif self.options.target_images and fitted and np.any(prior := multipath.prior_gamma(reflectors)):
                 # nothing measured Gamma: the floor's prior, for the references as for the targets
-                gamma, gamma_sd = multipath.prior_gamma(reflectors), multipath.FLOOR_GAMMA_PRIOR_SD
-            if gamma is not None and (fit is None) and np.any(gamma):
+                gamma = prior
                 offsets = self._without_images(view, fitted, lobes, offsets, scene, shape.q, reflectors,
                                                gamma)
-            elif mp is not None:
-                offsets = mp[1]
         if not self.options.target_images:
             gamma = None
         ref_sigma = float(np.median([lobes[r.epc].fit.sigma_db for r in fitted])) if fitted else math.nan
-        return lobes, SpinCalibration(shape, timing, offsets, ref_sigma, [r.epc for r in fitted],
-                                      fit, gamma, gamma_sd)
+        return lobes, SpinCalibration(shape, timing, offsets, ref_sigma, [r.epc for r in fitted], fit, gamma)
 
     @staticmethod
     def _without_ripple(phases: CarrierPhases, fit: LobeFit, q: float, az: np.ndarray, rssi_dbm: np.ndarray,
@@ -698,7 +694,7 @@ class FusedMethod(Method[FusedState]):
             if mp is not None:
                 est.details.update(multipath_gamma=mp.gamma,
                                    multipath_reference_rms_m=[mp.rms_before_m, mp.rms_after_m])
-            elif cal.image_gamma is not None and cal.image_gamma_sd > 0 and np.any(cal.image_gamma):  # prior
+            elif cal.image_gamma is not None:  # not measured: the floor's prior
                 est.details["multipath_gamma_assumed"] = multipath.FLOOR_GAMMA_PRIOR
             if len(rejected) > 0.25 * (carriers + len(rejected)):
                 tag.flag("phase_multipath", f"spin {sid}: {len(rejected)} of {carriers + len(rejected)} "
@@ -774,8 +770,7 @@ class FusedMethod(Method[FusedState]):
         state: FusedState = self._state
         cal = state.calibration.get(e.spin)
         lobe = state.lobes.get(e.spin, {}).get(epc)
-        if cal is None or cal.image_gamma is None or not np.any(cal.image_gamma) or lobe is None \
-                or lobe.phases is None:
+        if cal is None or cal.image_gamma is None or lobe is None or lobe.phases is None:
             return None
         f_hz, q, gamma, reflectors, scene = (lobe.phases.f_hz, cal.shape.q, cal.image_gamma, state.reflectors,
                                              state.scene)
@@ -929,26 +924,28 @@ class FusedMethod(Method[FusedState]):
         free_height = normal is None or abs(normal[2]) < VERTICAL_NORMAL_Z
         valleys, rival = [], None
         if free_height and np.isfinite(lo[2]) and np.isfinite(hi[2]):
+            points = self._scan_points(x0, lo[2], hi[2])
             for image in images:  # the scan's positions in one call each
                 if image is not None:
-                    image.prime(self._scan_points(x0, lo[2], hi[2]))
+                    image.prime(points)
             valleys = self._height_valleys(residuals, x0, lo[2], hi[2])
             x0[2] = valleys[0] if valleys else x0[2]
         from scipy.optimize import least_squares  # imported here: it costs half a second to load
 
-        sol = least_squares(residuals, x0, jac=jacobian, bounds=(lo, hi), loss="soft_l1", f_scale=2.0,
-                            method="trf")
+        def solve(start_m):
+            return least_squares(residuals, start_m, jac=jacobian, bounds=(lo, hi), loss="soft_l1",
+                                 f_scale=2.0, method="trf")
+
+        sol = solve(x0)
         if self._bent_bearings(terms, sol.x, state, tag.epc):  # solved again with the bearings' new weights
-            sol = least_squares(residuals, sol.x, jac=jacobian, bounds=(lo, hi), loss="soft_l1", f_scale=2.0,
-                                method="trf")
+            sol = solve(sol.x)
         if any(image is not None for image in images) and len(valleys) > 1:
             # the image paths' shift turns with the height, so the ranges may fit another one
             # as well: solved from the next valley too (with the same weights), the better kept
             # and the two mixed below
             x1 = x0.copy()
             x1[2] = valleys[1]
-            other = least_squares(residuals, x1, jac=jacobian, bounds=(lo, hi), loss="soft_l1", f_scale=2.0,
-                                  method="trf")
+            other = solve(x1)
             if other.cost < sol.cost:
                 sol, other = other, sol
             if float(np.linalg.norm(other.x - sol.x)) > self.options.tolerance_m / 3:
